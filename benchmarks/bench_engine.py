@@ -27,10 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from busenergy.engine import EngineSettings, MemoryStore, build_profile  # noqa: E402
+from busenergy.engine import EngineSettings, build_profile  # noqa: E402
 from busenergy.engine.learning import RouteProfiles  # noqa: E402
 from busenergy.engine.replay import STEP_COLUMNS  # noqa: E402
 from busenergy.engine.vehicle import VehicleEngine  # noqa: E402
+from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.readers import table_from_frame  # noqa: E402
 from tests.synth import make_day, route_set  # noqa: E402
 
@@ -172,8 +173,14 @@ def main() -> None:
 
     compiled = not vehicle_module.__file__.endswith(".py")
     print(f"data: {len(rows):,} samples of one bus, {args.trips} trips of 8.6 km, 10 Hz")
-    print("engine build: " + ("mypyc-compiled hot path" if compiled else
-                              "pure Python (BUSENERGY_PURE_PYTHON=1 or no compiler)"))
+    print(
+        "engine build: "
+        + (
+            "mypyc-compiled hot path"
+            if compiled
+            else "pure Python (BUSENERGY_PURE_PYTHON=1 or no compiler)"
+        )
+    )
     rates = [engine_rate(rows, routes, profiles, settings) for _ in range(3)]
     rate, n_pred = max(rates)
     src_np, _ = source_rate(rows, routes, profiles, python_loop=False)

@@ -5,14 +5,34 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from busenergy.engine.vehicle import PREDICTION_COLUMNS
 from busenergy.output import PredictionCsvWriter
+from busenergy.records import PREDICTION_COLUMNS
 
 
 def row(t: float, trip: str = "T-A-bus1-000001") -> tuple[object, ...]:
     # 20 values in PREDICTION_COLUMNS order; floats with more digits than are written
-    return (t, "bus1", "T-A", trip, 12.3456789, 0.123456789, 10.0, 10.1234567, 1.0, 1.01,
-            95.0, 19123.4567891, 1.000000049, 1.0, 1.2345678, 10.1234567, 10.2, 0.6, 0.4, 511)
+    return (
+        t,
+        "bus1",
+        "T-A",
+        trip,
+        12.3456789,
+        0.123456789,
+        10.0,
+        10.1234567,
+        1.0,
+        1.01,
+        95.0,
+        19123.4567891,
+        1.000000049,
+        1.0,
+        1.2345678,
+        10.1234567,
+        10.2,
+        0.6,
+        0.4,
+        511,
+    )
 
 
 def test_writes_contract_header_and_rounded_values(tmp_path):

@@ -1,12 +1,13 @@
 """Writing the engine's predictions (an edge layer: the engine itself writes no files).
 
-:class:`PredictionCsvWriter` streams batches of prediction tuples
-(:data:`busenergy.engine.vehicle.PREDICTION_COLUMNS`) into a predictions CSV through
+:class:`PredictionCsvWriter` streams batches of predictions
+(:class:`busenergy.records.Prediction`) into a predictions CSV through
 pyarrow's CSV writer, to a temporary file that replaces the target only on success.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -15,7 +16,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from busenergy.engine.vehicle import PREDICTION_COLUMNS
+from busenergy.records import PREDICTION_COLUMNS, Prediction
 
 _TEXT = {"vehicle_id", "route_id", "trip"}
 _INT = {"checks"}
@@ -50,8 +51,8 @@ class PredictionCsvWriter:
         self._writer = pacsv.CSVWriter(str(self.tmp), PREDICTION_SCHEMA)
         return self
 
-    def write(self, rows: list[tuple[Any, ...]]) -> None:
-        """Append prediction tuples (one row per tuple, PREDICTION_COLUMNS order)."""
+    def write(self, rows: Sequence[Prediction]) -> None:
+        """Append predictions (one row each, PREDICTION_COLUMNS order)."""
         if not rows:
             return
         columns = list(zip(*rows, strict=True))
@@ -64,8 +65,12 @@ class PredictionCsvWriter:
         self._writer.write_batch(pa.record_batch(arrays, schema=PREDICTION_SCHEMA))
         self.rows += len(rows)
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         if self._writer is not None:
             self._writer.close()
         if exc_type is None:

@@ -8,8 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from busenergy.engine import EngineSettings, MemoryStore, build_profile, replay
+from busenergy.engine import EngineSettings, build_profile, replay
 from busenergy.engine.vehicle import reliability_pct
+from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.readers import TelemetryTable, table_from_frame
 from tests.synth import make_day, route_set
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from busenergy.engine import EngineSettings, MemoryStore, build_profile, learning, replay
+from busenergy.engine import EngineSettings, build_profile, learning, replay
 from busenergy.profiles import RouteProfile
+from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.readers import table_from_frame
 from tests.synth import make_day, route_set
 
@@ -20,8 +21,17 @@ def test_unhealthy_update_is_not_stored_and_is_counted(monkeypatch):
 
     def broken_update(profiles, route_id, mass_kg, previous=None, previous_weight=0.0):
         n = 10
-        return RouteProfile(route_id, "updated", np.arange(n) * 1.0, np.full(n, np.nan),
-                            np.arange(n) * 1.0, np.zeros(n), 2, mass_kg, 1.0)
+        return RouteProfile(
+            route_id,
+            "updated",
+            np.arange(n) * 1.0,
+            np.full(n, np.nan),
+            np.arange(n) * 1.0,
+            np.zeros(n),
+            2,
+            mass_kg,
+            1.0,
+        )
 
     monkeypatch.setattr(learning, "average_updated", broken_update)
     result = replay(table_from_frame(day), routes, store, EngineSettings())

@@ -22,8 +22,8 @@ import pytest
 from psycopg import sql
 from sqlalchemy.engine import make_url
 
-from busenergy.engine.records import TripSummary
 from busenergy.profiles.profile import RouteProfile
+from busenergy.records import TripSummary
 from busenergy.store import Store, open_store
 
 PG_DEFAULT_URL = "postgresql://postgres@127.0.0.1:5432/test"

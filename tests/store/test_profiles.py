@@ -262,8 +262,7 @@ def test_active_profile_skips_unhealthy_updated(store: Store, make_profile: Any)
     active = store.active_profile("401-A")
     assert active is not None and active.kind == "base"
     assert active.skipped == (
-        f"updated profile {active.profile_id + 1} of route 401-A is unhealthy: "
-        "rci_m_s2 has NaN or infinite values",
+        "updated profile of route 401-A is unhealthy: rci_m_s2 has NaN or infinite values",
     )
 
 
@@ -271,7 +270,7 @@ def test_active_profile_raises_when_no_profile_is_usable(store: Store, make_prof
     store.save_profile(make_profile(measured_kwh=0.0))
     with pytest.raises(
         ProfileError,
-        match=r"no usable profile for route 401-A: base profile \d+ of route 401-A is "
+        match=r"no usable profile for route 401-A: base profile of route 401-A is "
         r"unhealthy: measured trip energy is zero",
     ):
         store.active_profile("401-A")

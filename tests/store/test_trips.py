@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import sqlalchemy as sa
 
-from busenergy.engine.records import TripSummary
 from busenergy.errors import ProfileError, StoreError
+from busenergy.records import TripSummary
 from busenergy.store import Store, open_store, schema
 from busenergy.store.sqlstore import Store as StoreClass
 
@@ -274,7 +274,7 @@ def test_engine_style_cycle_matches_memory_store(
     store: Store, make_summary: Any, make_profile: Any
 ) -> None:
     # the sequence the engine runs after every second trip (records.ProfileStore)
-    from busenergy.engine.records import MemoryStore
+    from busenergy.store.memory import MemoryStore
 
     memory = MemoryStore()
     for target in (memory, store):
@@ -299,7 +299,7 @@ def test_store_has_the_engine_protocol_signatures() -> None:
     # the engine talks to the store only through records.ProfileStore
     import inspect
 
-    from busenergy.engine.records import ProfileStore
+    from busenergy.records import ProfileStore
 
     for name, member in vars(ProfileStore).items():
         if callable(member) and not name.startswith("_"):

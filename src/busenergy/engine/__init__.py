@@ -2,7 +2,6 @@
 
 from busenergy.engine.checks import CHECKS, failed_checks, passed_checks
 from busenergy.engine.learning import ActiveProfile, Learner, RouteProfiles
-from busenergy.engine.records import TRIPS_COLUMNS, MemoryStore, ProfileStore, TripSummary
 from busenergy.engine.replay import (
     Fleet,
     ReplayResult,
@@ -12,21 +11,16 @@ from busenergy.engine.replay import (
     trips_frame,
 )
 from busenergy.engine.settings import EngineSettings
-from busenergy.engine.vehicle import PREDICTION_COLUMNS, VehicleEngine, reliability_pct
+from busenergy.engine.vehicle import VehicleEngine, reliability_pct
 
 __all__ = [
     "CHECKS",
-    "PREDICTION_COLUMNS",
-    "TRIPS_COLUMNS",
     "ActiveProfile",
     "EngineSettings",
     "Fleet",
     "Learner",
-    "MemoryStore",
-    "ProfileStore",
     "ReplayResult",
     "RouteProfiles",
-    "TripSummary",
     "VehicleEngine",
     "build_profile",
     "cut_trips",

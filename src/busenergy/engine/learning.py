@@ -14,10 +14,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from busenergy.engine.records import PROFILE_PREFERENCE, ProfileStore, TripSummary
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
+from busenergy.records import ProfileStore, TripSummary, choose_profile
 
 
 @dataclass(frozen=True)
@@ -60,29 +60,16 @@ class RouteProfiles:
         self._cache.pop(route_id, None)
 
     def _load(self, route_id: str) -> ActiveProfile | None:
-        if self.store is None:
+        store = self.store
+        if store is None:
             return None
-        skipped: list[str] = []
-        for kind in PROFILE_PREFERENCE:
-            if kind == "updated" and not self.use_updated:
-                continue
-            try:
-                profile = self.store.load_profile(route_id, kind)
-            except ProfileError as exc:
-                skipped.append(f"{kind}: {exc}")
-                continue
-            if profile is None:
-                continue
-            problems = profile.health()
-            if problems:
-                skipped.append(f"{kind}: unhealthy ({'; '.join(problems)})")
-                continue
-            if skipped:
-                self.problems.extend(f"route {route_id}: {s}" for s in skipped)
-            return ActiveProfile(profile, kind, profile.lookup(), tuple(skipped))
-        if skipped:
-            self.problems.extend(f"route {route_id}: {s}" for s in skipped)
-        return None
+        choice, skipped = choose_profile(
+            lambda kind: store.load_profile(route_id, kind), route_id, self.use_updated
+        )
+        self.problems.extend(skipped)
+        if choice is None:
+            return None
+        return ActiveProfile(choice.profile, choice.kind, choice.profile.lookup(), skipped)
 
 
 class Learner:

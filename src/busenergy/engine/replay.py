@@ -17,11 +17,17 @@ import numpy as np
 import pandas as pd
 
 from busenergy.engine.learning import Learner, RouteProfiles
-from busenergy.engine.records import TRIPS_COLUMNS, ProfileStore, TripSummary
 from busenergy.engine.settings import EngineSettings
-from busenergy.engine.vehicle import PREDICTION_COLUMNS, VehicleEngine
+from busenergy.engine.vehicle import VehicleEngine
 from busenergy.errors import ProfileError
 from busenergy.profiles import BaseProfileResult, TripRecord, build_base_profile
+from busenergy.records import (
+    PREDICTION_COLUMNS,
+    TRIPS_COLUMNS,
+    Prediction,
+    ProfileStore,
+    TripSummary,
+)
 from busenergy.routes.config import RouteSet
 from busenergy.telemetry import TelemetryTable
 from busenergy.telemetry.cleaning import CleaningCounters
@@ -83,8 +89,12 @@ class Fleet:
         )
         self.engines: dict[str, VehicleEngine] = {}
 
-    def engine(self, vehicle_id: str) -> VehicleEngine:
-        """The engine of a vehicle, created on its first sample."""
+    def engine(self, vehicle_id: str, has_drivetrain: bool | None = None) -> VehicleEngine:
+        """The engine of a vehicle, created on its first sample.
+
+        ``has_drivetrain`` overrides the fleet's setting for a new vehicle (the live
+        service learns it from each vehicle's own first batch).
+        """
         eng = self.engines.get(vehicle_id)
         if eng is None:
             eng = VehicleEngine(
@@ -93,7 +103,7 @@ class Fleet:
                 self.profiles,
                 self.learner,
                 self.settings,
-                self.has_drivetrain,
+                self.has_drivetrain if has_drivetrain is None else has_drivetrain,
                 self.on_record,
             )
             self.engines[vehicle_id] = eng
@@ -102,17 +112,17 @@ class Fleet:
     def feed(
         self,
         table: TelemetryTable,
-        on_batch: Callable[[list[tuple[Any, ...]]], None] | None = None,
+        on_batch: Callable[[list[Prediction]], None] | None = None,
         progress: Callable[[int, int], None] | None = None,
         batch_samples: int = 100_000,
     ) -> None:
         """Every sample of ``table``, in time order, through its vehicle's engine.
 
-        Prediction tuples are handed to ``on_batch`` every ``batch_samples`` samples and
+        Predictions are handed to ``on_batch`` every ``batch_samples`` samples and
         at the end; ``progress(done, total)`` is called as often. The stream ends with
         :meth:`finish`.
         """
-        batch: list[tuple[Any, ...]] = []
+        batch: list[Prediction] = []
         total = len(table.frame)
         engines = self.engines
         done = 0
@@ -225,7 +235,7 @@ def replay(
     store: ProfileStore,
     settings: EngineSettings | None = None,
     progress: Callable[[int, int], None] | None = None,
-    on_rows: Callable[[list[tuple[Any, ...]]], None] | None = None,
+    on_rows: Callable[[list[Prediction]], None] | None = None,
     keep_predictions: bool = True,
 ) -> ReplayResult:
     """Feed every sample through the engine, in time order, with learning into ``store``.
@@ -249,9 +259,9 @@ def replay(
     """
     settings = settings or EngineSettings()
     fleet = Fleet(routes, store, settings, table.has_drivetrain)
-    rows: list[tuple[Any, ...]] = []
+    rows: list[Prediction] = []
 
-    def handle(batch: list[tuple[Any, ...]]) -> None:
+    def handle(batch: list[Prediction]) -> None:
         if on_rows is not None:
             on_rows(batch)
         if keep_predictions:

@@ -6,8 +6,8 @@ trip's end store it -> every second stored trip, post-process (update the profil
 Initialise again.
 
 :class:`VehicleEngine` takes raw samples through :meth:`VehicleEngine.step` and returns
-one prediction tuple (:data:`PREDICTION_COLUMNS`) per sample while a trip is estimated,
-else None. It knows nothing of files, brokers or clocks: replay, the live service and
+one :class:`~busenergy.records.Prediction` per sample while a trip is estimated, else
+None. It knows nothing of files, brokers or clocks: replay, the live service and
 the tests drive this very code. Per sample it does a fixed amount of float arithmetic:
 profile lookups are O(1) table reads, and the filters are the estimators' fast steppers
 (tested against their pure updates).
@@ -23,10 +23,10 @@ import numpy as np
 
 from busenergy.engine import checks as ck
 from busenergy.engine.learning import Learner, RouteProfiles
-from busenergy.engine.records import TripSummary
 from busenergy.engine.settings import EngineSettings
 from busenergy.estimators import get_estimator
 from busenergy.profiles import ProfileLookup, TripRecord
+from busenergy.records import Prediction, Sample, TripSummary
 from busenergy.routes.config import Route, RouteSet
 from busenergy.routes.detector import (
     ABANDON,
@@ -48,30 +48,6 @@ INV_J_PER_KWH = 1.0 / 3.6e6
 UNPROFILED_SPEED_M_S = 3.0
 _ALWAYS = ck.ESTIMATION_ACTIVE | ck.PROFILE_OK | ck.OUTPUT_OK
 _ERRORS_OK = ck.DRIVE_OK | ck.AUX_OK | ck.TOTAL_OK
-
-#: Columns of a prediction tuple, in order: the contract's first, then extras.
-PREDICTION_COLUMNS: tuple[str, ...] = (
-    "time",
-    "vehicle_id",
-    "route_id",
-    "trip",
-    "distance",
-    "progress",
-    "normative_kwh",
-    "projected_kwh",
-    "measured_kwh",
-    "estimated_kwh",
-    "reliability",
-    "mass_kg",
-    "aux_gain",
-    "error_pct",
-    "deviation_pct",
-    "remainder_kwh",
-    "source_kwh",
-    "drive_measured_kwh",
-    "aux_measured_kwh",
-    "checks",
-)
 
 
 def reliability_pct(error_pct: float) -> float:
@@ -277,10 +253,12 @@ class VehicleEngine:
         drive_voltage_v: float,
         drive_current_a: float,
         route_id: str = "",
-    ) -> tuple[object, ...] | None:
-        """Take one raw sample; return a prediction tuple while a trip is estimated.
+    ) -> Prediction | None:
+        """Take one raw sample; return a prediction while a trip is estimated.
 
-        The arguments are the contract's telemetry columns (NaN for empty values).
+        The arguments are the contract's telemetry columns (NaN for empty values); the
+        per-sample path takes plain floats, :meth:`step_sample` takes a
+        :class:`~busenergy.records.Sample`.
         """
         cl = self.cleaner
         if cl.push(
@@ -328,7 +306,7 @@ class VehicleEngine:
             )
         return self._estimate(trip, cl)
 
-    def _estimate(self, trip: _Trip, cl: SampleCleaner) -> tuple[object, ...] | None:
+    def _estimate(self, trip: _Trip, cl: SampleCleaner) -> Prediction | None:
         d = cl.distance_m - trip.d0
         el = cl.time_s - trip.t0
         eb = cl.battery_energy_j - trip.eb0
@@ -447,7 +425,7 @@ class VehicleEngine:
         if rel > self._rel_limit:
             mask |= ck.RELIABILITY_OK
         normative = trip.normative_kwh
-        return (
+        return Prediction(
             cl.time_s,
             self.vehicle_id,
             trip.route.id,
@@ -468,6 +446,22 @@ class VehicleEngine:
             y_drive,
             y_aux,
             mask,
+        )
+
+    def step_sample(self, sample: Sample) -> Prediction | None:
+        """:meth:`step` for one :class:`~busenergy.records.Sample`."""
+        return self.step(
+            sample.time,
+            sample.lat,
+            sample.lon,
+            sample.heading,
+            sample.speed,
+            sample.distance,
+            sample.battery_voltage,
+            sample.battery_current,
+            sample.drive_voltage,
+            sample.drive_current,
+            sample.route_id,
         )
 
     # ------------------------------------------------------------------ rare events

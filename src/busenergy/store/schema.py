@@ -14,7 +14,7 @@ Tables
     (:mod:`busenergy.store.codec`), ``checksum`` its SHA-256; ``provenance`` and ``units``
     are JSON text.
 ``trips``
-    One row per :class:`~busenergy.engine.records.TripSummary`; NaN floats are NULL on
+    One row per :class:`~busenergy.records.TripSummary`; NaN floats are NULL on
     SQLite (read back as NaN).
 ``trip_profiles``
     Single-trip profiles waiting to be averaged into an updated profile (``consumed``

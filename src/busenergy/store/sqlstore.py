@@ -1,6 +1,6 @@
 """The profile store: reference profiles, trip profiles and trip summaries in SQL.
 
-:class:`Store` implements :class:`busenergy.engine.records.ProfileStore` on SQLAlchemy
+:class:`Store` implements :class:`busenergy.records.ProfileStore` on SQLAlchemy
 Core, the same code for SQLite and PostgreSQL. Every write is one ``engine.begin()``
 transaction, so a failure leaves nothing half-written. Every profile read verifies the
 blob's checksum and shape; a corrupt row raises :class:`~busenergy.errors.ProfileError`.
@@ -19,17 +19,14 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
 
-from busenergy.engine.records import PROFILE_PREFERENCE, TripSummary
 from busenergy.errors import ProfileError, StoreError
 from busenergy.profiles.profile import PROFILE_UNITS, RouteProfile
+from busenergy.records import TripSummary, choose_profile
 from busenergy.store import codec, connect, migrations, schema
 from busenergy.store.schema import REFERENCE_KINDS
 
 Clock = Callable[[], datetime]
 
-#: Order in which :meth:`Store.active_profile` tries the reference kinds (SYSTEM.md 8):
-#: the engine's own order, so the store and the engine never disagree.
-ACTIVE_ORDER: tuple[str, ...] = PROFILE_PREFERENCE
 
 _REBUILD = "rebuild it with 'busenergy profile build'"
 
@@ -283,25 +280,19 @@ class Store:
         Raises :class:`ProfileError` naming every problem when profiles exist but none is
         usable.
         """
-        skipped: list[str] = []
+        ids: dict[str, int] = {}
+
+        def load(kind: str) -> RouteProfile | None:
+            row = _newest_profile_row(conn, route_id, kind)
+            if row is None:
+                return None
+            ids[kind] = int(row.id)
+            return _profile_from_row(row, kind)
+
         with self._read("load the active profile") as conn:
-            for kind in ACTIVE_ORDER:
-                row = _newest_profile_row(conn, route_id, kind)
-                if row is None:
-                    continue
-                try:
-                    profile = _profile_from_row(row, kind)
-                except ProfileError as exc:
-                    skipped.append(str(exc))
-                    continue
-                problems = profile.health()
-                if problems:
-                    skipped.append(
-                        f"{kind} profile {row.id} of route {route_id} is unhealthy: "
-                        + "; ".join(problems)
-                    )
-                    continue
-                return ActiveProfile(profile, kind, int(row.id), tuple(skipped))
+            choice, skipped = choose_profile(load, route_id)
+        if choice is not None:
+            return ActiveProfile(choice.profile, choice.kind, ids[choice.kind], skipped)
         if skipped:
             raise ProfileError(
                 f"no usable profile for route {route_id}: "

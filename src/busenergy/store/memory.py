@@ -1,0 +1,45 @@
+"""A :class:`~busenergy.records.ProfileStore` in memory (tests, ``--store :memory:``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from busenergy.profiles.profile import RouteProfile
+from busenergy.records import TripSummary
+
+
+@dataclass
+class MemoryStore:
+    """A :class:`ProfileStore` in memory (tests, and ``--store :memory:``)."""
+
+    profiles: dict[tuple[str, str], RouteProfile] = field(default_factory=dict)
+    trips: list[TripSummary] = field(default_factory=list)
+    pending: dict[str, list[tuple[str, RouteProfile]]] = field(default_factory=dict)
+    _counter: int = 0
+
+    def load_profile(self, route_id: str, kind: str) -> RouteProfile | None:
+        return self.profiles.get((route_id, kind))
+
+    def save_profile(self, profile: RouteProfile) -> None:
+        self.profiles[(profile.route_id, profile.kind)] = profile
+
+    def new_trip_id(self, vehicle_id: str, route_id: str, start_time: float) -> str:
+        self._counter += 1
+        return f"{route_id}:{vehicle_id}:{self._counter}"
+
+    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> None:
+        self.trips.append(summary)
+        if trip_profile is not None:
+            self.pending.setdefault(summary.route_id, []).append((summary.trip, trip_profile))
+
+    def pending_trip_profiles(self, route_id: str) -> list[tuple[str, RouteProfile]]:
+        return list(self.pending.get(route_id, []))
+
+    def save_updated_profile(self, profile: RouteProfile, consumed_trips: list[str]) -> None:
+        self.profiles[(profile.route_id, "updated")] = profile
+        left = [p for p in self.pending.get(profile.route_id, []) if p[0] not in consumed_trips]
+        self.pending[profile.route_id] = left
+
+    def consume_trip_profiles(self, route_id: str, consumed_trips: list[str]) -> None:
+        left = [p for p in self.pending.get(route_id, []) if p[0] not in consumed_trips]
+        self.pending[route_id] = left
