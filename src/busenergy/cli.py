@@ -20,8 +20,11 @@ from rich.table import Table
 
 from busenergy.errors import BusEnergyError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Energy prediction for battery-electric city buses.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Energy prediction for battery-electric city buses.",
+)
 profile_app = typer.Typer(no_args_is_help=True, help="Build and inspect reference profiles.")
 app.add_typer(profile_app, name="profile")
 
@@ -47,15 +50,24 @@ def _errors() -> Iterator[None]:
         err.print(f"busenergy: error: {exc}", markup=False, highlight=False)
         raise typer.Exit(2) from None
     except OSError as exc:
-        err.print(f"busenergy: error: {exc.strerror or exc}: {exc.filename or ''}",
-                  markup=False, highlight=False)
+        err.print(
+            f"busenergy: error: {exc.strerror or exc}: {exc.filename or ''}",
+            markup=False,
+            highlight=False,
+        )
         raise typer.Exit(2) from None
 
 
 def _progress(label: str) -> tuple[Progress, Callable[[int, int], None]]:
-    bar = Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed:,}/{task.total:,}"),
-                   TimeRemainingColumn(), console=err, transient=True,
-                   disable=not err.is_terminal)
+    bar = Progress(
+        TextColumn(label),
+        BarColumn(),
+        TextColumn("{task.completed:,}/{task.total:,}"),
+        TimeRemainingColumn(),
+        console=err,
+        transient=True,
+        disable=not err.is_terminal,
+    )
     task = bar.add_task(label, total=1)
 
     def update(done: int, total: int) -> None:
@@ -87,8 +99,10 @@ def _check_output(option: str, path: Path | None) -> None:
     if path.is_dir():
         raise UsageFailure(f"{option} {path} is a directory; give a file name")
     if not path.parent.is_dir():
-        raise UsageFailure(f"{option} {path}: directory {path.parent} does not exist; "
-                           "create it first or give another path")
+        raise UsageFailure(
+            f"{option} {path}: directory {path.parent} does not exist; "
+            "create it first or give another path"
+        )
 
 
 def _read(files: list[Path]) -> Any:
@@ -108,10 +122,14 @@ def profile_build(
     routes: RoutesOpt,
     route: Annotated[str, typer.Option("--route", help="Route id to build the profile of.")],
     store: StoreOpt = "busenergy.sqlite",
-    grid_step_m: Annotated[float | None, typer.Option(help="Grid step [m]; default: mean "
-                                                      "sample spacing.")] = None,
-    report: Annotated[Path | None, typer.Option(
-        help="Folder for the RMSE-vs-trips curve (CSV and PNG); default: beside the store.")
+    grid_step_m: Annotated[
+        float | None, typer.Option(help="Grid step [m]; default: mean sample spacing.")
+    ] = None,
+    report: Annotated[
+        Path | None,
+        typer.Option(
+            help="Folder for the RMSE-vs-trips curve (CSV and PNG); default: beside the store."
+        ),
     ] = None,
 ) -> None:
     """Cut the route's trips by its geofences, build and store its base profile."""
@@ -125,13 +143,20 @@ def profile_build(
         # the store is opened before the (long) read, so that a bad store fails at once
         with open_store(store) as st:
             table = _read(files)
-            result = build_profile(table, route_set, route, st,
-                                   grid_step_m=grid_step_m,
-                                   provenance={"files": [str(f) for f in files]})
+            result = build_profile(
+                table,
+                route_set,
+                route,
+                st,
+                grid_step_m=grid_step_m,
+                provenance={"files": [str(f) for f in files]},
+            )
         prof = result.profile
-        out.print(f"built base profile of route {route} from {prof.trip_count} trips "
-                  f"({prof.length_m:.0f} m, grid {result.grid_step_m:.2f} m, "
-                  f"normative {prof.normative_kwh(route_set.get(route).unladen_mass_kg):.2f} kWh)")
+        out.print(
+            f"built base profile of route {route} from {prof.trip_count} trips "
+            f"({prof.length_m:.0f} m, grid {result.grid_step_m:.2f} m, "
+            f"normative {prof.normative_kwh(route_set.get(route).unladen_mass_kg):.2f} kWh)"
+        )
         skipped = prof.provenance.get("skipped") or []
         if skipped:
             out.print(f"skipped {len(skipped)} unhealthy trips: {skipped}")
@@ -163,8 +188,14 @@ def _write_rmse(result: Any, route: str, folder: Path) -> None:
 @profile_app.command("prior")
 def profile_prior(
     routes: RoutesOpt,
-    route: Annotated[str, typer.Option("--route", help="Route id with a built-in geometry: "
-                                       "401-A, 401-B, BT-A, BT-B, CNS-130-A, CNS-130-B.")],
+    route: Annotated[
+        str,
+        typer.Option(
+            "--route",
+            help="Route id with a built-in geometry: "
+            "401-A, 401-B, BT-A, BT-B, CNS-130-A, CNS-130-B.",
+        ),
+    ],
     store: StoreOpt = "busenergy.sqlite",
     bus_type: Annotated[str, typer.Option(help="Bus type: 12m or 18m.")] = "18m",
     trips: Annotated[int, typer.Option(help="Simulated trips to average.")] = 16,
@@ -182,14 +213,17 @@ def profile_prior(
         with open_store(store) as st:
             st.save_profile(prof)
         normative = prof.normative_kwh(r.unladen_mass_kg)
-        out.print(f"stored prior profile of route {route}: {prof.trip_count} simulated trips, "
-                  f"{prof.length_m:.0f} m, normative {normative:.2f} kWh")
+        out.print(
+            f"stored prior profile of route {route}: {prof.trip_count} simulated trips, "
+            f"{prof.length_m:.0f} m, normative {normative:.2f} kWh"
+        )
 
 
 @profile_app.command("show")
-def profile_show(store: StoreOpt = "busenergy.sqlite",
-                 route: Annotated[str | None, typer.Option(help="Only this route.")] = None
-                 ) -> None:
+def profile_show(
+    store: StoreOpt = "busenergy.sqlite",
+    route: Annotated[str | None, typer.Option(help="Only this route.")] = None,
+) -> None:
     """List the profiles in a store."""
     with _errors():
         from busenergy.store import open_store
@@ -200,8 +234,9 @@ def profile_show(store: StoreOpt = "busenergy.sqlite",
         for col in ("id", "route", "kind", "trips", "points", "created"):
             table.add_column(col)
         for p in infos:
-            table.add_row(str(p.id), p.route_id, p.kind, str(p.trip_count), str(p.n_points),
-                          str(p.created_at))
+            table.add_row(
+                str(p.id), p.route_id, p.kind, str(p.trip_count), str(p.n_points), str(p.created_at)
+            )
         _print_table(table)
 
 
@@ -213,10 +248,14 @@ def replay_cmd(
     store: StoreOpt = "busenergy.sqlite",
     trips: Annotated[Path | None, typer.Option("--trips", help="Trips CSV to write.")] = None,
     estimator: Annotated[str, typer.Option(help="kalman, rls, nlms or lms.")] = "kalman",
-    history: Annotated[int, typer.Option(
-        "--update-history-trips",
-        help="In a profile update the profile in use counts as at most this many trips "
-        "(0: the source's plain average of the two new trips).")] = 14,
+    history: Annotated[
+        int,
+        typer.Option(
+            "--update-history-trips",
+            help="In a profile update the profile in use counts as at most this many trips "
+            "(0: the source's plain average of the two new trips).",
+        ),
+    ] = 14,
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
 ) -> None:
@@ -227,8 +266,12 @@ def replay_cmd(
         from busenergy.routes import load_routes
         from busenergy.store import open_store
 
-        settings = EngineSettings(estimator=estimator, projection=projection, learning=learning,
-                                  update_history_trips=history)
+        settings = EngineSettings(
+            estimator=estimator,
+            projection=projection,
+            learning=learning,
+            update_history_trips=history,
+        )
         route_set = load_routes(routes)
         _check_output("--out", out_path)
         _check_output("--trips", trips)
@@ -238,18 +281,28 @@ def replay_cmd(
             with PredictionCsvWriter(out_path) as writer:
                 bar, update = _progress("replay")
                 with bar:
-                    result = replay(table, route_set, st, settings, progress=update,
-                                    on_rows=writer.write, keep_predictions=False)
+                    result = replay(
+                        table,
+                        route_set,
+                        st,
+                        settings,
+                        progress=update,
+                        on_rows=writer.write,
+                        keep_predictions=False,
+                    )
         n_rows = writer.rows
         if trips is not None:
             _write_frame(result.trips, trips)
         for problem in result.problems:
             err.print(f"  warning: {problem}", markup=False, highlight=False)
         _print_trips(result.trips)
-        flagged = {k: v for k, v in result.counters.items() if v and k not in ("samples",
-                                                                                 "accepted")}
-        out.print(f"{result.counters.get('samples', 0):,} samples, {n_rows:,} prediction rows, "
-                  f"{len(result.trips)} trips -> {out_path}")
+        flagged = {
+            k: v for k, v in result.counters.items() if v and k not in ("samples", "accepted")
+        }
+        out.print(
+            f"{result.counters.get('samples', 0):,} samples, {n_rows:,} prediction rows, "
+            f"{len(result.trips)} trips -> {out_path}"
+        )
         if flagged:
             out.print("cleaning: " + ", ".join(f"{k}={v:,}" for k, v in flagged.items()))
 
@@ -268,13 +321,32 @@ def _print_trips(trips: Any, limit: int = 20) -> None:
         out.print("no trips detected")
         return
     table = Table(title=f"trips ({len(trips)})")
-    for col in ("vehicle", "route", "trip", "km", "measured kWh", "normative kWh",
-                "projected kWh", "profile", "status", "flags"):
+    for col in (
+        "vehicle",
+        "route",
+        "trip",
+        "km",
+        "measured kWh",
+        "normative kWh",
+        "projected kWh",
+        "profile",
+        "status",
+        "flags",
+    ):
         table.add_column(col)
     for row in trips.tail(limit).itertuples():
-        table.add_row(row.vehicle_id, row.route_id, str(row.trip), f"{row.distance_m / 1e3:.2f}",
-                      f"{row.measured_kwh:.2f}", f"{row.normative_kwh:.2f}",
-                      f"{row.final_projected_kwh:.2f}", row.profile, row.status, row.flags)
+        table.add_row(
+            row.vehicle_id,
+            row.route_id,
+            str(row.trip),
+            f"{row.distance_m / 1e3:.2f}",
+            f"{row.measured_kwh:.2f}",
+            f"{row.normative_kwh:.2f}",
+            f"{row.final_projected_kwh:.2f}",
+            row.profile,
+            row.status,
+            row.flags,
+        )
     _print_table(table)
 
 
@@ -283,16 +355,22 @@ def evaluate_cmd(
     files: FilesArg,
     routes: RoutesOpt,
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for the report.")] = Path(
-        "out/evaluation"),
-    route: Annotated[list[str] | None, typer.Option(help="Routes to evaluate (default: all).")
-                     ] = None,
+        "out/evaluation"
+    ),
+    route: Annotated[
+        list[str] | None, typer.Option(help="Routes to evaluate (default: all).")
+    ] = None,
     validation_days: Annotated[int, typer.Option(help="Last N days are validation.")] = 1,
     truth: Annotated[Path | None, typer.Option(help="Simulator ground truth CSV.")] = None,
     estimator: Annotated[str, typer.Option(help="kalman, rls, nlms or lms.")] = "kalman",
-    history: Annotated[int, typer.Option(
-        "--update-history-trips",
-        help="In a profile update the profile in use counts as at most this many trips "
-        "(0: the source's plain average of the two new trips).")] = 14,
+    history: Annotated[
+        int,
+        typer.Option(
+            "--update-history-trips",
+            help="In a profile update the profile in use counts as at most this many trips "
+            "(0: the source's plain average of the two new trips).",
+        ),
+    ] = 14,
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
@@ -310,11 +388,13 @@ def evaluate_cmd(
         table = _read(files)
         train, validation = split_days(table, validation_days=validation_days)
         truth_frame = pd.read_csv(truth) if truth is not None else None
-        settings = EngineSettings(estimator=estimator, projection=projection,
-                                  update_history_trips=history)
+        settings = EngineSettings(
+            estimator=estimator, projection=projection, update_history_trips=history
+        )
         out_dir.mkdir(parents=True, exist_ok=True)
-        result = run_evaluation(train, validation, route_set, ids, out_dir, settings,
-                                truth=truth_frame)
+        result = run_evaluation(
+            train, validation, route_set, ids, out_dir, settings, truth=truth_frame
+        )
         path = write_report(result, out_dir)
         out.print(summary_table(result))
         out.print(f"report: {path}")
@@ -322,32 +402,48 @@ def evaluate_cmd(
 
 @app.command("simulate")
 def simulate_cmd(
-    out_dir: Annotated[Path, typer.Option("--out", help="Folder for telemetry, truth, "
-                                          "routes.toml.")] = Path("out/sim"),
-    route: Annotated[list[str] | None, typer.Option(help="Built-in route pair(s), e.g. 401.")
-                     ] = None,
+    out_dir: Annotated[
+        Path, typer.Option("--out", help="Folder for telemetry, truth, routes.toml.")
+    ] = Path("out/sim"),
+    route: Annotated[
+        list[str] | None, typer.Option(help="Built-in route pair(s), e.g. 401.")
+    ] = None,
     buses: Annotated[int, typer.Option(help="Number of buses.")] = 2,
     days: Annotated[int, typer.Option(help="Service days.")] = 1,
     start_date: Annotated[str, typer.Option(help="First day (ISO date).")] = "2026-01-12",
     bus_type: Annotated[str, typer.Option(help="12m or 18m.")] = "18m",
     seed: Annotated[int, typer.Option(help="Random seed (same seed, same bytes).")] = 1,
     trips_per_day: Annotated[int, typer.Option(help="Trips per bus and day.")] = 8,
-    faults: Annotated[str, typer.Option(help="Comma-separated faults: high_rate, duplicates, "
-                                        "gaps, nan_current, no_drivetrain, diversion, all.")
-                      ] = "",
+    faults: Annotated[
+        str,
+        typer.Option(
+            help="Comma-separated faults: high_rate, duplicates, "
+            "gaps, nan_current, no_drivetrain, diversion, all."
+        ),
+    ] = "",
     charger: Annotated[bool, typer.Option(help="Opportunity chargers at terminals.")] = True,
-    fmt: Annotated[str, typer.Option("--format", help="csv, parquet or csv,parquet.")
-                   ] = "csv,parquet",
+    fmt: Annotated[
+        str, typer.Option("--format", help="csv, parquet or csv,parquet.")
+    ] = "csv,parquet",
 ) -> None:
     """Simulate a fleet's service days: contract telemetry, ground truth, routes file."""
     with _errors():
         from busenergy.sim.cli import run_simulate
 
-        run_simulate(out_dir=out_dir, routes=route or ["401"], buses=buses, days=days,
-                     start_date=start_date, bus_type=bus_type, seed=seed,
-                     trips_per_day=trips_per_day, faults=faults, charger=charger,
-                     formats=tuple(f.strip() for f in fmt.split(",") if f.strip()),
-                     console=out)
+        run_simulate(
+            out_dir=out_dir,
+            routes=route or ["401"],
+            buses=buses,
+            days=days,
+            start_date=start_date,
+            bus_type=bus_type,
+            seed=seed,
+            trips_per_day=trips_per_day,
+            faults=faults,
+            charger=charger,
+            formats=tuple(f.strip() for f in fmt.split(",") if f.strip()),
+            console=out,
+        )
 
 
 def main() -> None:

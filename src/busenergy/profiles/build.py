@@ -428,8 +428,7 @@ def average_profiles(
     _check_inputs(profiles, "average_profiles")
     mass = _check_positive("mass_kg", mass_kg)
     w = np.ones(len(profiles)) if weights is None else np.asarray(weights, dtype=np.float64)
-    if w.shape != (len(profiles),) or not np.all(np.isfinite(w)) or np.any(w < 0) \
-            or w.sum() <= 0:
+    if w.shape != (len(profiles),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
         raise ProfileError(
             f"average_profiles: weights must be {len(profiles)} finite values >= 0 with a "
             f"positive sum, got {list(w)}"
@@ -708,8 +707,11 @@ def build_base_profile(
 
 
 def updated_profile(
-    trip_profiles: Sequence[RouteProfile], route_id: str, mass_kg: float,
-    previous: RouteProfile | None = None, previous_weight: float = 0.0,
+    trip_profiles: Sequence[RouteProfile],
+    route_id: str,
+    mass_kg: float,
+    previous: RouteProfile | None = None,
+    previous_weight: float = 0.0,
 ) -> RouteProfile:
     """The "updated" reference profile: the average of the given trip profiles on a 1 m grid.
 
@@ -763,12 +765,19 @@ def updated_profile(
     prov = {
         "trip_ids": new_ids,
         "vehicle_ids": _ids(trip_profiles, "vehicle_id"),
-        "previous": {"kind": previous.kind, "trip_count": previous.trip_count,
-                     "weight": previous_weight},
+        "previous": {
+            "kind": previous.kind,
+            "trip_count": previous.trip_count,
+            "weight": previous_weight,
+        },
     }
     blended = average_profiles(
-        [previous, *trip_profiles], route_id, "updated", mass_kg,
-        grid_step_m=UPDATED_GRID_STEP_M, provenance=prov,
+        [previous, *trip_profiles],
+        route_id,
+        "updated",
+        mass_kg,
+        grid_step_m=UPDATED_GRID_STEP_M,
+        provenance=prov,
         weights=[previous_weight] + [1.0] * len(trip_profiles),
     )
     return blended

@@ -83,8 +83,16 @@ class RouteGeometry:
 
     def __post_init__(self) -> None:
         n = len(self.distance_m)
-        for name in ("distance_m", "lat_deg", "lon_deg", "elevation_m", "grade",
-                     "heading_deg", "speed_limit_m_s", "signals_m"):
+        for name in (
+            "distance_m",
+            "lat_deg",
+            "lon_deg",
+            "elevation_m",
+            "grade",
+            "heading_deg",
+            "speed_limit_m_s",
+            "signals_m",
+        ):
             arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)

@@ -782,13 +782,19 @@ def table_from_frame(frame: pd.DataFrame, label: str = "frame") -> TelemetryTabl
     """
     names = [str(c) for c in frame.columns]
     wanted = _check_header(label, names)
-    columns = {c: frame[c].to_numpy(dtype=object) if frame[c].dtype == object
-               else frame[c].to_numpy() for c in wanted}
+    columns = {
+        c: frame[c].to_numpy(dtype=object) if frame[c].dtype == object else frame[c].to_numpy()
+        for c in wanted
+    }
     part = _to_part(label, columns, len(frame), wanted, "frame", [])
     out, counts = _finalize(part.frame)
     report = ReadReport(
-        files=(part.report,), rows_read=len(frame), rows_kept=len(out),
-        unparseable=dict(part.unparseable), reordered=part.report.reordered,
-        notes=tuple(part.notes), **counts,
+        files=(part.report,),
+        rows_read=len(frame),
+        rows_kept=len(out),
+        unparseable=dict(part.unparseable),
+        reordered=part.report.reordered,
+        notes=tuple(part.notes),
+        **counts,
     )
     return TelemetryTable(out, part.present, report)
