@@ -1,0 +1,1 @@
+"""Service-side broker transports (NATS, MQTT): thin adapters around FleetService."""
