@@ -1,0 +1,1 @@
+"""Generated protobuf bindings of proto/busenergy/v1 (scripts/gen_proto.sh)."""
