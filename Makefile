@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO   := out/demo
 
-.PHONY: install test lint demo bench clean
+.PHONY: install test lint demo bench bench-live live clean
 
 # the hot path is compiled with mypyc (setup.py): rebuild when one of its sources changes
 HOT_PATH := src/busenergy/telemetry/cleaning.py src/busenergy/routes/detector.py \
@@ -42,6 +42,15 @@ demo: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_engine.py
+
+# the live service under load: a simulated fleet published at 10 Hz per bus, per transport
+bench-live: install
+	bash scripts/services.sh
+	$(BIN)/python benchmarks/bench_live.py
+
+# the live system on one machine: service + a published demo fleet (URL printed)
+live: install
+	BIN=$(BIN) bash scripts/live.sh
 
 clean:
 	rm -rf out .pytest_cache .hypothesis

@@ -14,7 +14,8 @@ Everything goes through the :class:`~busenergy.onboard.queue.DiskQueue` (durable
 put); one sender task takes the queue's next message (in ``engine`` mode newest first,
 then the backlog oldest first, so the dispatcher sees the present at once; in ``forward``
 mode oldest first, because the service's engine needs raw samples in order and a newest
-batch sent first would push the backlog out of its reorder window), sends it and deletes it only after the uplink acknowledged it. A message
+batch sent first would push the backlog out of its reorder window), sends it and deletes
+it only after the uplink acknowledged it. A message
 the receiver rejects for good (a non-transient ``UplinkError``) is moved aside in the
 queue and counted, never retried. A failed send is retried with exponential backoff
 (``backoff_initial_s`` doubling up to ``backoff_max_s``, +-20 % jitter), so a 2G outage
