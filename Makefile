@@ -24,7 +24,13 @@ lint: install
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy
 
-test: install lint
+# the display's tests drive Debian's Chromium (never a downloaded browser)
+CHROMIUM := /usr/bin/chromium
+
+$(CHROMIUM):
+	apt-get update -q && apt-get install -y -q chromium
+
+test: install lint $(CHROMIUM)
 	bash scripts/services.sh
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 

@@ -28,8 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from busenergy.engine import EngineSettings, build_profile  # noqa: E402
-from busenergy.engine.learning import RouteProfiles  # noqa: E402
 from busenergy.engine.fleet import STEP_COLUMNS  # noqa: E402
+from busenergy.engine.learning import RouteProfiles  # noqa: E402
 from busenergy.engine.vehicle import VehicleEngine  # noqa: E402
 from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.readers import table_from_frame  # noqa: E402

@@ -185,6 +185,8 @@ class FleetService:
         self.started_at = clock()
         self.stopped = False
         self._vehicles: dict[str, _Vehicle] = {}
+        # arrival times of batches held for reordering, until they are processed
+        self._arrived: dict[tuple[str, str, int], float] = {}
         self._received = 0
         self._processed = 0
         self._counts: dict[str, int] = {o.value: 0 for o in Outcome}
@@ -207,6 +209,8 @@ class FleetService:
         outcome, ready = veh.sequencer.offer(batch, now)
         self._counts[outcome.value] += 1
         self.metrics.batches.labels(outcome.value).inc()
+        if outcome is Outcome.BUFFERED:  # its wait in the reorder buffer counts as lag
+            self._arrived[(batch.vehicle_id, batch.boot_id, batch.seq)] = now
         if outcome is Outcome.LATE:
             self.set_aside.append(batch)
             log.warning(
@@ -292,7 +296,8 @@ class FleetService:
                 log.error("vehicle %s: %s", eng.vehicle_id, exc)
         self._processed += n
         self.metrics.samples_processed.inc(n)
-        self.metrics.ingest_lag.observe(max(0.0, self.clock() - now))
+        arrived = self._arrived.pop((batch.vehicle_id, batch.boot_id, batch.seq), now)
+        self.metrics.ingest_lag.observe(max(0.0, self.clock() - arrived))
         veh.last_sample = samples[-1]
         veh.route_id = samples[-1].route_id
         if preds:

@@ -73,7 +73,7 @@ class ServiceMetrics:
         self.trips = Counter("busenergy_trips", "Trips ended.", ["status"], registry=reg)
         self.ingest_lag = Histogram(
             "busenergy_ingest_lag_seconds",
-            "Time from a batch's arrival to its processing (reorder wait included).",
+            "Time from a batch's arrival to its processing (its reorder wait included).",
             buckets=(0.001, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
             registry=reg,
         )

@@ -1,0 +1,160 @@
+"""``busenergy serve``: the fleet service's command (CONTRACT.md "Live service").
+
+Every option can also come from an environment variable ``BUSENERGY_*`` (named in
+``busenergy serve --help``); a flag wins over the environment. Heavy imports (FastAPI,
+uvicorn, the engine) happen only when the command runs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``serve`` to the ``busenergy`` app."""
+    app.command("serve")(serve_cmd)
+
+
+def serve_cmd(
+    routes: Annotated[
+        Path, typer.Option("--routes", envvar="BUSENERGY_ROUTES", help="Routes file (TOML).")
+    ],
+    store: Annotated[
+        str,
+        typer.Option("--store", envvar="BUSENERGY_STORE", help="SQLite file or postgresql:// URL."),
+    ] = "busenergy.sqlite",
+    listen: Annotated[
+        str,
+        typer.Option(
+            "--listen",
+            envvar="BUSENERGY_LISTEN",
+            help="HOST:PORT to serve HTTP on (port 0: a free one, logged).",
+        ),
+    ] = "127.0.0.1:8080",
+    nats: Annotated[
+        str | None,
+        typer.Option(
+            "--nats", envvar="BUSENERGY_NATS", help="Also take telemetry from this NATS URL."
+        ),
+    ] = None,
+    mqtt: Annotated[
+        str | None,
+        typer.Option(
+            "--mqtt", envvar="BUSENERGY_MQTT", help="Also take telemetry from this MQTT URL."
+        ),
+    ] = None,
+    stale_after: Annotated[
+        float,
+        typer.Option(
+            "--stale-after",
+            envvar="BUSENERGY_STALE_AFTER",
+            help="A vehicle silent for this many seconds is shown stale.",
+        ),
+    ] = 5.0,
+    reorder_window: Annotated[
+        int,
+        typer.Option(
+            "--reorder-window",
+            envvar="BUSENERGY_REORDER_WINDOW",
+            help="Batches held per vehicle while waiting for a missing one.",
+        ),
+    ] = 30,
+    reorder_wait: Annotated[
+        float,
+        typer.Option(
+            "--reorder-wait",
+            envvar="BUSENERGY_REORDER_WAIT",
+            help="Seconds a batch waits for a missing predecessor before it is given up.",
+        ),
+    ] = 2.0,
+    max_body_bytes: Annotated[
+        int,
+        typer.Option(
+            "--max-body-bytes",
+            envvar="BUSENERGY_MAX_BODY_BYTES",
+            help="Largest telemetry message over HTTP or WebSocket, in bytes.",
+        ),
+    ] = 1 << 20,
+    keepalive: Annotated[
+        float,
+        typer.Option(
+            "--keepalive",
+            envvar="BUSENERGY_KEEPALIVE",
+            help="Seconds between keep-alive comments on an idle event stream.",
+        ),
+    ] = 15.0,
+    estimator: Annotated[
+        str, typer.Option(envvar="BUSENERGY_ESTIMATOR", help="kalman, rls, nlms or lms.")
+    ] = "kalman",
+    projection: Annotated[
+        str, typer.Option(envvar="BUSENERGY_PROJECTION", help="remainder or source.")
+    ] = "remainder",
+    history: Annotated[
+        int,
+        typer.Option(
+            "--update-history-trips",
+            envvar="BUSENERGY_UPDATE_HISTORY_TRIPS",
+            help="In a profile update the profile in use counts as at most this many trips.",
+        ),
+    ] = 14,
+    learning: Annotated[
+        bool,
+        typer.Option(envvar="BUSENERGY_LEARNING", help="Update profiles from new trips."),
+    ] = True,
+    log_level: Annotated[
+        str,
+        typer.Option(
+            "--log-level", envvar="BUSENERGY_LOG_LEVEL", help="debug, info, warning or error."
+        ),
+    ] = "info",
+    access_log: Annotated[
+        bool,
+        typer.Option(
+            "--access-log/--no-access-log",
+            envvar="BUSENERGY_ACCESS_LOG",
+            help="Log every HTTP request.",
+        ),
+    ] = False,
+) -> None:
+    """Run the fleet service: live predictions of every bus over HTTP, SSE and brokers."""
+    from busenergy.cli import UsageFailure, _errors
+
+    with _errors():
+        import asyncio
+
+        from busenergy.engine import EngineSettings
+        from busenergy.service.api import ApiSettings
+        from busenergy.service.core import ServiceSettings
+        from busenergy.service.ingest import OrderSettings
+        from busenergy.service.run import ServeConfig, configure_logging, parse_listen, run_service
+
+        host, port = parse_listen(listen)
+        try:
+            config = ServeConfig(
+                routes=routes,
+                store=store,
+                host=host,
+                port=port,
+                nats_url=nats,
+                mqtt_url=mqtt,
+                service=ServiceSettings(
+                    order=OrderSettings(window=reorder_window, wait_s=reorder_wait),
+                    stale_after_s=stale_after,
+                ),
+                engine=EngineSettings(
+                    estimator=estimator,
+                    projection=projection,
+                    learning=learning,
+                    update_history_trips=history,
+                ),
+                api=ApiSettings(max_body_bytes=max_body_bytes, keepalive_s=keepalive),
+                log_level=log_level.lower(),
+                access_log=access_log,
+            )
+        except ValueError as exc:  # a settings dataclass's range check
+            raise UsageFailure(str(exc)) from None
+        configure_logging(config.log_level)
+        asyncio.run(run_service(config))
