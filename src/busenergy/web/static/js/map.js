@@ -1,0 +1,43 @@
+// Leaflet maps on a plain background: no tile server, only our GeoJSON.
+/* global L */
+
+const STYLES = {
+  route: { color: "#0b5cad", weight: 5, opacity: 0.85 },
+  track: { color: "#64748b", weight: 3, opacity: 0.7, dashArray: "4 6" },
+  start_zone: { color: "#15803d", weight: 2, fillOpacity: 0.25 },
+  stop_zone: { color: "#b91c1c", weight: 2, fillOpacity: 0.25 },
+};
+
+export function makeMap(host, { dark = false } = {}) {
+  host.classList.add("map", dark ? "map-dark" : "map-light");
+  const map = L.map(host, {
+    zoomControl: true, attributionControl: true, preferCanvas: false,
+    zoomSnap: 0.25, minZoom: 3, maxZoom: 20,
+  });
+  map.attributionControl.setPrefix("Leaflet · no tiles: route geometry only");
+  map.setView([51.44, 5.47], 13);
+  const ro = new ResizeObserver(() => map.invalidateSize());
+  ro.observe(host);
+  return { map, destroy() { ro.disconnect(); map.remove(); } };
+}
+
+export function drawGeoJSON(map, fc, { fit = true } = {}) {
+  const layer = L.geoJSON(fc, {
+    style: (f) => STYLES[f.properties.kind] || STYLES.route,
+    pointToLayer: (f, latlng) => L.circleMarker(latlng, {
+      radius: 5, color: "#0b5cad", weight: 2, fillColor: "#fff", fillOpacity: 1,
+    }).bindTooltip(f.properties.name || "stop"),
+  }).addTo(map);
+  if (fit) {
+    const b = layer.getBounds();
+    if (b.isValid()) map.fitBounds(b, { padding: [24, 24], maxZoom: 17 });
+  }
+  return layer;
+}
+
+// A bus marker: a heading arrow with the bus id, coloured by state.
+export function busIcon(label, state, heading) {
+  const rot = Number.isFinite(heading) ? heading : 0;
+  const html = `<div class="bus-pin bus-${state}"><svg viewBox="0 0 24 24" width="26" height="26" style="transform:rotate(${rot}deg)" aria-hidden="true"><circle cx="12" cy="12" r="10"/><path d="M12 4l5 12-5-3-5 3z"/></svg><span>${label}</span></div>`;
+  return L.divIcon({ html, className: "bus-icon", iconSize: [26, 26], iconAnchor: [13, 13] });
+}
