@@ -10,7 +10,7 @@ from busenergy.records import PREDICTION_COLUMNS
 
 
 def row(t: float, trip: str = "T-A-bus1-000001") -> tuple[object, ...]:
-    # 20 values in PREDICTION_COLUMNS order; floats with more digits than are written
+    # a value per PREDICTION_COLUMNS, in order; floats with more digits than are written
     return (
         t,
         "bus1",
@@ -32,6 +32,7 @@ def row(t: float, trip: str = "T-A-bus1-000001") -> tuple[object, ...]:
         0.6,
         0.4,
         511,
+        0.0,
     )
 
 

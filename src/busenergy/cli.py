@@ -36,6 +36,14 @@ err = Console(stderr=True, soft_wrap=True)
 FilesArg = Annotated[list[Path], typer.Argument(help="Telemetry files (CSV or Parquet).")]
 RoutesOpt = Annotated[Path, typer.Option("--routes", help="Routes file (TOML).")]
 StoreOpt = Annotated[str, typer.Option("--store", help="SQLite file or postgresql:// URL.")]
+PowerSamplingOpt = Annotated[
+    str,
+    typer.Option(
+        "--power-sampling",
+        help="What a sample's voltage and current are: instant (values at its time) or "
+        "interval_mean (the feed's mean over the interval since its previous sample).",
+    ),
+]
 
 
 class UsageFailure(Exception):
@@ -131,10 +139,11 @@ def profile_build(
             help="Folder for the RMSE-vs-trips curve (CSV and PNG); default: beside the store."
         ),
     ] = None,
+    power_sampling: PowerSamplingOpt = "instant",
 ) -> None:
     """Cut the route's trips by its geofences, build and store its base profile."""
     with _errors():
-        from busenergy.engine import build_profile
+        from busenergy.engine import EngineSettings, build_profile
         from busenergy.routes import load_routes
         from busenergy.store import open_store
 
@@ -150,6 +159,7 @@ def profile_build(
                 st,
                 grid_step_m=grid_step_m,
                 provenance={"files": [str(f) for f in files]},
+                settings=EngineSettings(power_sampling=power_sampling),
             )
         prof = result.profile
         out.print(
@@ -258,6 +268,7 @@ def replay_cmd(
     ] = 14,
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
+    power_sampling: PowerSamplingOpt = "instant",
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
@@ -271,6 +282,7 @@ def replay_cmd(
             projection=projection,
             learning=learning,
             update_history_trips=history,
+            power_sampling=power_sampling,
         )
         route_set = load_routes(routes)
         _check_output("--out", out_path)

@@ -156,6 +156,9 @@ class Prediction(NamedTuple):
         Measured drive-train and auxiliary energy since the trip started [kWh].
     checks : int
         Bit mask of the system checks (``busenergy.engine.checks.CHECKS``).
+    bridged_kwh : float
+        Part of ``measured_kwh`` that is the model's estimate over gaps in the data, not a
+        measurement; the reliability counts it as possible error [kWh].
     """
 
     time: float
@@ -178,6 +181,7 @@ class Prediction(NamedTuple):
     drive_measured_kwh: float
     aux_measured_kwh: float
     checks: int
+    bridged_kwh: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (JSON-ready but for NaN), in column order."""
@@ -239,6 +243,10 @@ class TripSummary:
         Semicolon-separated flags raised during the trip (e.g. ``gap_bridged``).
     n_samples : int
         Samples used during the trip.
+    bridged_s : float
+        Time of the trip spent in gaps of the data, bridged with the model [s].
+    bridged_kwh : float
+        Part of ``measured_kwh`` that is the model's estimate over those gaps [kWh].
     """
 
     vehicle_id: str
@@ -258,6 +266,8 @@ class TripSummary:
     aux_gain: float = _NAN
     flags: str = ""
     n_samples: int = 0
+    bridged_s: float = 0.0
+    bridged_kwh: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, contract columns first."""

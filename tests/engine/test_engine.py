@@ -177,6 +177,33 @@ def test_faults_are_survived_and_flagged(day):
     assert result.counters["power_missing"] >= 250
 
 
+def test_bridged_energy_is_reported_and_lowers_reliability(day):
+    # guards issue 7: energy bridged with the model read as "measured" at 99 % reliability
+    routes = route_set()
+    store = MemoryStore()
+    build_profile(table(day), routes, "T-A", store)
+    build_profile(table(day), routes, "T-B", store)
+    clean = replay(table(day), routes, store, EngineSettings(learning=False))
+    t0 = clean.trips["start_time"].iloc[0]
+    gap = (day["time"] > t0 + 100) & (day["time"] < t0 + 160)  # 60 s missing mid-trip
+    result = replay(table(day[~gap]), routes, store, EngineSettings(learning=False))
+    first = result.trips.iloc[0]
+    assert "gap_bridged" in first["flags"]
+    assert first["bridged_s"] == pytest.approx(60.0, abs=0.5)
+    assert 0.0 < first["bridged_kwh"] < first["measured_kwh"]
+    assert (result.trips["bridged_kwh"].iloc[1:] == 0.0).all()
+    # after the gap, the reliability counts the bridged share as error
+    trip = first["trip"]
+    pred = result.predictions[result.predictions["trip"] == trip]
+    after = pred[pred["time"] > t0 + 160]
+    share = after["bridged_kwh"] / after["measured_kwh"] * 100.0
+    np.testing.assert_allclose(after["bridged_kwh"], first["bridged_kwh"], rtol=1e-12)
+    bound = np.maximum(0.0, 100.0 - 5.0 * (after["error_pct"].abs() + share))
+    assert (after["reliability"] <= np.where(bound > 95.0, 100.0, bound) + 1e-9).all()
+    ref = clean.predictions[clean.predictions["trip"] == clean.trips["trip"].iloc[0]]
+    assert after["reliability"].mean() < ref[ref["time"] > t0 + 160]["reliability"].mean()
+
+
 def test_bus_leaving_its_route_is_abandoned(day):
     routes = route_set()
     store = MemoryStore()

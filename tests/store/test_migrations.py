@@ -24,7 +24,7 @@ def _versions(engine: sa.Engine) -> list[int]:
 
 
 def _add_note_column(conn: sa.Connection) -> None:
-    """A test-only version 2: a column with a default, as a later release might add."""
+    """A test-only next version: a column with a default, as a later release might add."""
     conn.exec_driver_sql("ALTER TABLE trips ADD COLUMN note TEXT NOT NULL DEFAULT ''")
 
 
@@ -51,19 +51,19 @@ def test_empty_sqlite_file_is_a_version_0_store(tmp_path: Path) -> None:
     path = tmp_path / "empty.db"
     path.write_bytes(b"")
     with open_store(str(path)) as store:
-        assert _versions(store.engine) == [1]
+        assert _versions(store.engine) == list(range(1, SCHEMA_VERSION + 1))
         assert store.list_trips() == []
 
 
 def test_old_store_is_upgraded_when_opened(
     store_url: str, make_summary: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # a version-1 store with data, opened by a (test) release whose schema is version 2
+    # a store of the current version with data, opened by a (test) release one newer
     with open_store(store_url) as v1:
         v1.save_trip(make_summary("t1"), None)
     monkeypatch.setattr(migrations, "MIGRATIONS", (*migrations.MIGRATIONS, _add_note_column))
     with open_store(store_url) as v2:
-        assert _versions(v2.engine) == [1, 2]
+        assert _versions(v2.engine) == list(range(1, SCHEMA_VERSION + 2))
         assert [t.trip for t in v2.list_trips()] == ["t1"]
         with v2.engine.connect() as conn:
             assert conn.exec_driver_sql("SELECT note FROM trips").scalar_one() == ""
@@ -76,7 +76,9 @@ def test_store_newer_than_the_code_is_refused(store_url: str) -> None:
     finally:
         engine.dispose()
     with pytest.raises(
-        StoreError, match=r"has schema version 2, newer than this busenergy supports \(1\); up"
+        StoreError,
+        match=rf"has schema version {SCHEMA_VERSION + 1}, newer than this busenergy "
+        rf"supports \({SCHEMA_VERSION}\); up",
     ):
         open_store(store_url)
 
@@ -84,14 +86,14 @@ def test_store_newer_than_the_code_is_refused(store_url: str) -> None:
 def test_failing_migration_rolls_back_completely(store_url: str) -> None:
     def half_done(conn: sa.Connection) -> None:
         _add_note_column(conn)
-        raise RuntimeError("migration 2 failed halfway")
+        raise RuntimeError("the next migration failed halfway")
 
     engine = _engine(store_url)
     try:
         migrations.migrate(engine)
         with pytest.raises(RuntimeError, match="halfway"):
             migrations.migrate(engine, (*migrations.MIGRATIONS, half_done))
-        assert _versions(engine) == [1]
+        assert _versions(engine) == list(range(1, SCHEMA_VERSION + 1))
         columns = {c["name"] for c in sa.inspect(engine).get_columns("trips")}
         assert "note" not in columns
     finally:
@@ -117,3 +119,23 @@ def test_foreign_tables_without_schema_version_are_refused(store_url: str) -> No
         engine.dispose()
     with pytest.raises(StoreError, match="already holds tables profiles but no schema_version"):
         open_store(store_url)
+
+
+def test_version_1_store_with_trips_is_upgraded_to_trip_accounting(store_url: str) -> None:
+    # guards migration 2: trips stored before it read back with nothing bridged
+    engine = _engine(store_url)
+    try:
+        migrations.migrate(engine, target=1)
+        with engine.begin() as conn:
+            conn.exec_driver_sql(
+                "INSERT INTO trips (trip, vehicle_id, route_id, start_time, end_time, "
+                "distance_m, measured_kwh, normative_kwh, final_projected_kwh, profile, status, "
+                "drive_kwh, aux_kwh, mass_kg, aux_gain, flags, n_samples, created_at) VALUES "
+                "('old', 'bus', 'R', 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 'base', 'complete', "
+                "1.0, 1.0, 19000.0, 1.0, '', 10, '2026-01-01 00:00:00')"
+            )
+    finally:
+        engine.dispose()
+    with open_store(store_url) as store:
+        (old,) = store.list_trips()
+        assert (old.trip, old.bridged_s, old.bridged_kwh) == ("old", 0.0, 0.0)

@@ -51,15 +51,59 @@ def test_gps_held_through_nan_and_heading_wrapped():
 
 def test_gap_is_bridged_with_both_ends_and_reported():
     c = SampleCleaner(gap_s=1.0)
-    push(c, 0.0, ib=100.0)  # 60 kW
-    push(c, 10.0, ib=0.0)  # 0 kW, 10 s later: a gap
+    for k in range(5):  # 10 Hz at 60 kW: the feed's rate is known after 4 intervals
+        push(c, 0.1 * k, ib=100.0)
+    assert c.typical_dt_s == pytest.approx(0.1)
+    e0 = c.battery_energy_j
+    push(c, 10.4, ib=0.0)  # 0 kW, 10 s later: a gap
     # mean of both ends, never one sample's power for the whole gap: 0.5*60e3*10 = 300 kJ
-    assert c.gap_s == 10.0
-    assert c.battery_energy_j == pytest.approx(300e3)
+    assert c.gap_s == pytest.approx(10.0)
+    assert c.battery_energy_j - e0 == pytest.approx(300e3)
     c.replace_gap_energy(drive_energy_j=100e3, aux_energy_j=50e3)
-    assert c.battery_energy_j == pytest.approx(150e3)
-    assert c.drive_energy_j == pytest.approx(100e3)
-    assert c.aux_energy_j == pytest.approx(50e3)
+    assert c.battery_energy_j - e0 == pytest.approx(150e3)
+    assert c.gap_energy_j == pytest.approx(150e3)
+    assert c.aux_energy_j == pytest.approx(0.5 * e0 + 50e3)  # P_aux = 30 kW before the gap
+
+
+@pytest.mark.parametrize("interval_s", [0.05, 0.1, 1.0, 5.0])
+def test_any_rate_is_integrated_as_measured(interval_s):
+    # guards issue 7: at 1 Hz and 0.2 Hz every interval was a "gap" (longer than 1 s)
+    c = SampleCleaner(gap_s=1.0)
+    for k in range(201):
+        # jitter of +-10 % of the interval: irregular, but no gap for this feed
+        t = k * interval_s + (0.1 * interval_s if k % 3 == 1 else 0.0)
+        push(c, t, ib=100.0)
+        assert c.gap_s == 0.0
+    assert c.counters.gaps == 0
+    assert c.typical_dt_s == pytest.approx(interval_s, rel=0.11)
+    # trapezoid over the actual intervals: 60 kW over the whole span
+    assert c.battery_energy_j == pytest.approx(60e3 * 200 * interval_s)
+
+
+@pytest.mark.parametrize("interval_s", [0.1, 1.0, 5.0])
+def test_gap_is_relative_to_the_feed_rate(interval_s):
+    c = SampleCleaner(gap_s=1.0, gap_factor=5.0)
+    for k in range(40):
+        push(c, k * interval_s)
+    t = 39 * interval_s
+    push(c, t + 0.9 * max(5.0 * interval_s, 1.0))  # below 5 typical intervals or 1 s
+    assert c.gap_s == 0.0
+    t = c.time_s
+    push(c, t + max(5.5 * interval_s, 1.1))  # above both: a gap
+    assert c.gap_s == pytest.approx(max(5.5 * interval_s, 1.1))
+    assert c.counters.gaps == 1
+
+
+def test_rate_follows_a_feed_that_changes_rate():
+    c = SampleCleaner()
+    for k in range(100):
+        push(c, 0.1 * k)
+    assert c.typical_dt_s == pytest.approx(0.1)
+    t = c.time_s
+    for k in range(1, 130):
+        push(c, t + 1.0 * k)
+    # the window of 64 intervals is all 1 s now
+    assert c.typical_dt_s == pytest.approx(1.0)
 
 
 def test_nan_current_adds_no_energy_of_its_own():

@@ -10,7 +10,7 @@ profile.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -285,6 +285,7 @@ def cut_trips(
     routes.get(route_id)  # raises UnknownRouteError naming the known routes
     # offline: keep every sample, so the grid step is the mean sample spacing (SYSTEM.md 5.2)
     settings = settings or EngineSettings(learning=False, record_step_m=0.0, record_every_s=0.0)
+    settings = replace(settings, learning=False, record_step_m=0.0, record_every_s=0.0)
     records: list[TripRecord] = []
 
     def keep(record: TripRecord, summary: TripSummary) -> None:
@@ -303,14 +304,17 @@ def build_profile(
     store: ProfileStore | None = None,
     grid_step_m: float | None = None,
     provenance: dict[str, Any] | None = None,
+    settings: EngineSettings | None = None,
 ) -> BaseProfileResult:
     """Build the base reference profile of a route from the trips in ``table``.
 
     The profile is saved in ``store`` (when given) as the route's newest base profile.
+    ``settings`` (optional) says how the telemetry is cleaned (``power_sampling``, gaps);
+    the trips are cut without learning and with every sample kept.
     Raises :class:`ProfileError` when the data holds no usable trip of the route.
     """
     route = routes.get(route_id)
-    records, fleet = cut_trips(table, routes, route_id)
+    records, fleet = cut_trips(table, routes, route_id, settings)
     if not records:
         seen = sorted({s.route_id for s in fleet.drain_trips()})
         raise ProfileError(

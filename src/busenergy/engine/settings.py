@@ -8,6 +8,7 @@ from typing import Any
 from busenergy.errors import InputError
 
 PROJECTIONS = ("remainder", "source")
+POWER_SAMPLING = ("instant", "interval_mean")
 ESTIMATOR_NAMES = ("kalman", "rls", "nlms", "lms")
 
 
@@ -33,7 +34,19 @@ class EngineSettings:
     nominal_dt_s : float
         Sample interval the filters' R1 values are tuned for (10 Hz) [s].
     gap_s : float
-        Intervals between valid samples longer than this are gaps, bridged and flagged [s].
+        Intervals between valid samples up to this long are never gaps, at any rate [s].
+    gap_factor : float
+        An interval longer than this many typical intervals of the feed (the median of
+        its recent intervals) and than ``gap_s`` is a gap: bridged with the model's
+        estimate, flagged and accounted per trip; shorter intervals are integrated as
+        measured, whatever the feed's rate [1].
+    power_sampling : str
+        What a sample's voltage and current stand for: ``instant`` (values at the sample's
+        time: energy by the trapezoid rule) or ``interval_mean`` (the feed reports the mean
+        power over the interval since its previous sample, as telematics boxes that
+        aggregate the CAN stream do: the rectangle rule is exact). At 1 Hz and slower,
+        instantaneous samples of a bus's power cannot give the trip energy to 1 %
+        (README, "Sample rates").
     max_gap_s : float
         A gap longer than this during a trip abandons the trip [s].
     abandon_distance_factor, abandon_distance_margin_m : float
@@ -41,7 +54,10 @@ class EngineSettings:
     abandon_time_factor, abandon_time_margin_s : float
         ... or past factor * reference duration + margin [1], [s].
     unprofiled_max_distance_m, unprofiled_max_duration_s : float
-        Limits for a trip of a route that has no profile yet [m], [s].
+        Limits for a trip of a route that has no profile yet (and no ``length_m`` in the
+        routes file). Its first trips are recorded whole, however long: these only stop a
+        trip that never ends (the detector's other rules - another route's start, a gap
+        too long, the end of the stream - end it first) [m], [s].
     stand_speed_m_s, move_speed_m_s : float
         Standstill and departure speed thresholds of the trip detector [m/s].
     record_step_m, record_every_s : float
@@ -65,13 +81,15 @@ class EngineSettings:
     mass_update_after_m: float = 100.0
     nominal_dt_s: float = 0.1
     gap_s: float = 1.0
+    gap_factor: float = 5.0
+    power_sampling: str = "instant"
     max_gap_s: float = 300.0
     abandon_distance_factor: float = 1.5
     abandon_distance_margin_m: float = 1000.0
     abandon_time_factor: float = 3.0
     abandon_time_margin_s: float = 900.0
-    unprofiled_max_distance_m: float = 60_000.0
-    unprofiled_max_duration_s: float = 3.0 * 3600.0
+    unprofiled_max_distance_m: float = 2_000_000.0
+    unprofiled_max_duration_s: float = 24.0 * 3600.0
     stand_speed_m_s: float = 0.3
     move_speed_m_s: float = 1.0
     record_step_m: float = 10.0
@@ -89,11 +107,19 @@ class EngineSettings:
             raise InputError(
                 f"unknown projection {self.projection!r}; choose one of {', '.join(PROJECTIONS)}"
             )
+        if self.power_sampling not in POWER_SAMPLING:
+            raise InputError(
+                f"unknown power sampling {self.power_sampling!r}; choose one of "
+                f"{', '.join(POWER_SAMPLING)}"
+            )
+        if self.gap_factor < 1.0:
+            raise InputError(f"gap_factor must be >= 1, got {self.gap_factor}")
         if self.record_step_m < 0 or self.record_every_s < 0:
             raise InputError("record_step_m and record_every_s must be >= 0 (0: every sample)")
         positive = (
             "nominal_dt_s",
             "gap_s",
+            "gap_factor",
             "max_gap_s",
             "abandon_distance_factor",
             "abandon_time_factor",

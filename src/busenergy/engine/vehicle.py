@@ -46,6 +46,9 @@ J_PER_KWH = 3.6e6
 INV_J_PER_KWH = 1.0 / 3.6e6
 #: Slowest plausible mean trip speed, for time limits of trips without a profile [m/s].
 UNPROFILED_SPEED_M_S = 3.0
+#: The filters' R1 grows with the sample interval (a random walk per unit time); one
+#: interval counts as at most this many nominal (0.1 s) intervals: 60 s [1].
+MAX_DT_SCALE = 600.0
 _ALWAYS = ck.ESTIMATION_ACTIVE | ck.PROFILE_OK | ck.OUTPUT_OK
 _ERRORS_OK = ck.DRIVE_OK | ck.AUX_OK | ck.TOTAL_OK
 
@@ -105,6 +108,8 @@ class _Trip:
         "aux_tab",
         "inv_aux_step",
         "aux_last_i",
+        "bridged_s",
+        "bridged_j",
     )
 
     def __init__(
@@ -155,6 +160,8 @@ class _Trip:
         self.mass_kg, self.mass_p = mass
         self.gain, self.gain_p = gain
         self.n = 0
+        self.bridged_s = 0.0
+        self.bridged_j = 0.0
         for rec in (self.rec_t, self.rec_d, self.rec_ed, self.rec_ea):
             del rec[:]
         # the anchor itself is the trip's first point: zero time, distance and energy
@@ -210,7 +217,12 @@ class VehicleEngine:
         self.settings = settings
         self.has_drivetrain = has_drivetrain
         self.on_record = on_record
-        self.cleaner = SampleCleaner(has_drivetrain=has_drivetrain, gap_s=settings.gap_s)
+        self.cleaner = SampleCleaner(
+            has_drivetrain=has_drivetrain,
+            gap_s=settings.gap_s,
+            gap_factor=settings.gap_factor,
+            interval_mean=settings.power_sampling == "interval_mean",
+        )
         self.detector = TripDetector(
             routes.routes, settings.stand_speed_m_s, settings.move_speed_m_s
         )
@@ -368,10 +380,11 @@ class VehicleEngine:
         else:
             y_aux = psi_a  # aux as the reference: the gain stays 1
             y_drive = meas - psi_a
-        # --- the two scalar filters (R1 scaled to the actual sample interval)
+        # --- the two scalar filters (R1 scaled to the actual sample interval, whatever the
+        # feed's rate; a gap counts as at most MAX_DT_SCALE nominal intervals)
         scale = cl.dt_s * self._inv_dt
-        if scale > 10.0:
-            scale = 10.0
+        if scale > MAX_DT_SCALE:
+            scale = MAX_DT_SCALE
         elif scale <= 0.0:
             scale = 1.0
         m = trip.mass_kg
@@ -404,11 +417,18 @@ class VehicleEngine:
         # --- error, reliability (SYSTEM.md 7) and checks (SYSTEM.md 9)
         err = (est - meas) / meas * 100.0 if meas > 1e-6 else 0.0
         a = err if err >= 0.0 else -err
+        # (our call) energy bridged over gaps is the model's, not a measurement: the error
+        # could be larger by its share, so the reliability counts it as error
+        bridged_j = trip.bridged_j
+        a_rel = a + bridged_j / eb * 100.0 if bridged_j > 0.0 and eb > 0.0 else a
         # reliability_pct inlined (NaN -> 0)
-        rel = 0.0 if not a <= 20.0 else (100.0 if a < 1.0 else 100.0 - 5.0 * a)
+        rel = 0.0 if not a_rel <= 20.0 else (100.0 if a_rel < 1.0 else 100.0 - 5.0 * a_rel)
         mask = _ALWAYS
         dt = cl.dt_s
-        if 0.075 <= dt <= 0.2 or n_s == 1:
+        # CAN data at the feed's own rate: power present and the interval within a factor
+        # of 2 of the feed's typical interval (any rate; unknown rate: not judged yet)
+        typ = cl.typical_dt_s
+        if cl.power_ok and (n_s == 1 or not (dt <= 0.5 * typ or dt >= 2.0 * typ)):
             mask |= ck.CAN_OK
         if not cl.repaired:
             mask |= ck.PREPROCESS_OK
@@ -446,6 +466,7 @@ class VehicleEngine:
             y_drive,
             y_aux,
             mask,
+            bridged_j * INV_J_PER_KWH,
         )
 
     def step_sample(self, sample: Sample) -> Prediction | None:
@@ -510,7 +531,11 @@ class VehicleEngine:
         if event == ABANDON:
             trip = self.trip
             if trip is not None:
+                # far beyond the reference length or duration, the bus is off its route
+                # too; "too_long" says that this, not another route's start, ended it
                 trip.flags.add("left_route")
+                if self.detector.abandon_reason == "too_long":
+                    trip.flags.add("too_long")
             self._end_trip("abandoned", self._snapshot(), include_current=False)
             return True
         return False
@@ -582,8 +607,10 @@ class VehicleEngine:
             self.detector.cancel()
             self._end_trip("abandoned", self._prev, include_current=False)
             return True
+        trip.bridged_s += cl.gap_s
         lk = trip.lookup
-        if lk is None:
+        if lk is None:  # no model yet: the cleaner's mean-of-ends estimate stays
+            trip.bridged_j += abs(cl.gap_energy_j)
             return False
         d_now = cl.distance_m - trip.d0
         d_before = d_now - cl.gap_distance_m
@@ -591,6 +618,7 @@ class VehicleEngine:
         el_now = cl.time_s - trip.t0
         aux_j = trip.gain * (lk.aux_energy(el_now) - lk.aux_energy(el_now - cl.gap_s)) * J_PER_KWH
         cl.replace_gap_energy(drive_j, aux_j)
+        trip.bridged_j += abs(cl.gap_energy_j)
         return False
 
     def _end_trip(
@@ -628,6 +656,8 @@ class VehicleEngine:
             aux_gain=trip.gain,
             flags=";".join(sorted(trip.flags)),
             n_samples=trip.n,
+            bridged_s=trip.bridged_s,
+            bridged_kwh=trip.bridged_j / J_PER_KWH,
         )
         record = None
         if status == "complete" and len(trip.rec_t) >= 2:

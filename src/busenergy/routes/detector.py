@@ -58,6 +58,9 @@ class TripDetector:
         One of IDLE, ARMED, RUNNING, ARRIVING.
     route : Route or None
         Route of the armed or running trip.
+    abandon_reason : str
+        Why the last ABANDON was returned: ``too_long`` (past the distance or duration
+        limit) or ``left_route`` (armed at another route's start).
     """
 
     __slots__ = (
@@ -73,6 +76,7 @@ class TripDetector:
         "max_duration_s",
         "start_time_s",
         "start_distance_m",
+        "abandon_reason",
     )
 
     def __init__(
@@ -90,6 +94,7 @@ class TripDetector:
         self.max_duration_s = math.inf
         self.start_time_s = math.nan
         self.start_distance_m = math.nan
+        self.abandon_reason = ""
 
     def set_routes(self, routes: Sequence[Route]) -> None:
         """Change the candidate routes (a new scheduled route id); only while IDLE."""
@@ -163,6 +168,7 @@ class TripDetector:
             or time_s - self.start_time_s > self.max_duration_s
         ):
             self._reset()
+            self.abandon_reason = "too_long"
             return ABANDON
         stop = route.stop
         if state == RUNNING:
@@ -184,6 +190,7 @@ class TripDetector:
                 # a route it does not know) and must not take the next trip along
                 if len(self.routes) > 1 and self._other_start(route, lat_deg, lon_deg, heading_deg):
                     self._reset()
+                    self.abandon_reason = "left_route"
                     return ABANDON
                 # stood still again right in the start zone: the real departure is later
                 if (

@@ -117,8 +117,14 @@ def _v1_initial(conn: sa.Connection) -> None:
     md.create_all(conn)
 
 
+def _v2_trip_accounting(conn: sa.Connection) -> None:
+    """Version 2: per trip, the time and energy bridged over gaps (frozen DDL)."""
+    for name in ("bridged_s", "bridged_kwh"):
+        conn.exec_driver_sql(f"ALTER TABLE trips ADD COLUMN {name} DOUBLE PRECISION")
+
+
 #: Every migration, in order; ``len(MIGRATIONS)`` is the code's schema version.
-MIGRATIONS: tuple[Migration, ...] = (_v1_initial,)
+MIGRATIONS: tuple[Migration, ...] = (_v1_initial, _v2_trip_accounting)
 
 if len(MIGRATIONS) != schema.SCHEMA_VERSION:  # pragma: no cover - guards a code edit
     raise RuntimeError("schema.SCHEMA_VERSION must equal len(migrations.MIGRATIONS)")

@@ -15,7 +15,8 @@ Tables
     are JSON text.
 ``trips``
     One row per :class:`~busenergy.records.TripSummary`; NaN floats are NULL on
-    SQLite (read back as NaN).
+    SQLite (read back as NaN). ``bridged_s``/``bridged_kwh`` (version 2) are NULL for
+    trips stored before version 2 (read back as 0: nothing was accounted then).
 ``trip_profiles``
     Single-trip profiles waiting to be averaged into an updated profile (``consumed``
     false) or already used; oldest first by ``id``; ``trip`` is unique.
@@ -29,7 +30,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 #: Schema version these tables correspond to (the number of migrations).
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 #: Kinds of reference profile the ``profiles`` table holds.
 REFERENCE_KINDS: tuple[str, ...] = ("base", "updated", "prior")
@@ -93,6 +94,9 @@ trips = sa.Table(
     sa.Column("flags", sa.Text, nullable=False),
     sa.Column("n_samples", sa.BigInteger, nullable=False),
     sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
+    # version 2
+    sa.Column("bridged_s", sa.Double, nullable=True),
+    sa.Column("bridged_kwh", sa.Double, nullable=True),
     sa.Index("ix_trips_route_start", "route_id", "start_time"),
 )
 

@@ -41,6 +41,8 @@ _TRIP_FLOAT_FIELDS: tuple[str, ...] = (
     "aux_kwh",
     "mass_kg",
     "aux_gain",
+    "bridged_s",
+    "bridged_kwh",
 )
 
 
@@ -380,6 +382,9 @@ class Store:
             data = dict(row)
             for name in _TRIP_FLOAT_FIELDS:
                 data[name] = codec.float_from_db(data[name])
+            for name in ("bridged_s", "bridged_kwh"):  # NULL before schema version 2
+                if data[name] != data[name]:
+                    data[name] = 0.0
             data["n_samples"] = int(data["n_samples"])
             out.append(TripSummary(**data))
         return out

@@ -16,10 +16,20 @@ created per sample). What it does, and what it counts in :class:`CleaningCounter
   cumulative energies by the trapezoid rule between samples whose power is known;
   a sample with a NaN voltage or current adds no energy of its own (``power_missing``)
   and the interval is integrated when the next valid sample arrives;
-- an interval longer than ``gap_s`` between valid power samples is a gap (``gaps``): it is
-  integrated with the mean of the powers at both ends (an explicit estimate, never one
-  sample's power for the whole gap) and reported through :attr:`SampleCleaner.gap_s`, so
-  that the engine can replace the drive part with its model's estimate;
+- the feed's own rate: :attr:`SampleCleaner.typical_dt_s` is the median of the last
+  :data:`RATE_WINDOW` sample intervals (refreshed after 4, 8, 16, 32 intervals, then every
+  :data:`RATE_WINDOW`), so any rate from 0.2 Hz to 20 Hz, and irregular intervals, are
+  judged against the feed itself, not against a fixed 10 Hz;
+- every interval between valid power samples is integrated over its actual length,
+  whatever the rate: with the trapezoid rule when samples are instantaneous values (the
+  default), or, with ``interval_mean``, as the mean power over the interval since the
+  previous sample (a feed that reports interval averages: the rectangle rule is then
+  exact); an interval is a *gap* (``gaps``) only when it is
+  long for this feed: longer than ``gap_factor`` times the typical interval and longer
+  than ``gap_s``. A gap is integrated with the mean of the powers at both ends (an
+  explicit estimate, never one sample's power for the whole gap) and reported through
+  :attr:`SampleCleaner.gap_s`, so that the engine can replace it with its model's
+  estimate and account for it;
 - counts samples closer than ``fast_dt_s`` (``high_rate``: 20 Hz bursts).
 
 Cumulative energies are over the whole stream; a trip's energy is a difference of two
@@ -34,6 +44,9 @@ from dataclasses import dataclass, fields
 #: Result codes of :meth:`SampleCleaner.push`.
 ACCEPTED = 0
 DROPPED = 1
+
+#: Sample intervals the feed's typical interval (their median) is taken over [1].
+RATE_WINDOW = 64
 
 
 @dataclass
@@ -81,9 +94,16 @@ class SampleCleaner:
         False when the telemetry has no drive-train columns at all: drive and aux
         energies then stay NaN and the engine runs on battery power alone.
     gap_s : float
-        Longest interval between valid power samples integrated as normal [s].
+        Intervals between valid power samples up to this long are never gaps, whatever
+        the feed's rate [s].
+    gap_factor : float
+        An interval longer than this many typical intervals of the feed (and than
+        ``gap_s``) is a gap [1].
     fast_dt_s : float
         Intervals shorter than this count as a high-rate burst [s].
+    interval_mean : bool
+        Each sample's power is the mean over the interval since the previous valid power
+        sample (not an instantaneous value).
     odometer_reset_m : float
         An odometer that goes back by more than this was reset (``odometer_resets``):
         distance continues from where it was; smaller steps back are held [m].
@@ -98,6 +118,11 @@ class SampleCleaner:
         Last valid powers [W].
     dt_s : float
         Interval since the previous accepted sample [s].
+    typical_dt_s : float
+        The feed's typical sample interval: median of the last :data:`RATE_WINDOW`
+        intervals; NaN until 4 intervals were seen [s].
+    power_ok : bool
+        The latest sample carried a valid battery power.
     gap_s : float
         Length of the gap bridged at this sample, 0 when none [s].
     gap_distance_m : float
@@ -108,6 +133,8 @@ class SampleCleaner:
         "odometer_reset_m",
         "has_drivetrain",
         "gap_limit_s",
+        "gap_factor",
+        "interval_mean",
         "fast_dt_s",
         "counters",
         "time_s",
@@ -131,6 +158,10 @@ class SampleCleaner:
         "_gap_bat_j",
         "_gap_drv_j",
         "repaired",
+        "typical_dt_s",
+        "power_ok",
+        "_dts",
+        "_n_dt",
     )
 
     def __init__(
@@ -139,9 +170,13 @@ class SampleCleaner:
         gap_s: float = 1.0,
         fast_dt_s: float = 0.075,
         odometer_reset_m: float = 50.0,
+        gap_factor: float = 5.0,
+        interval_mean: bool = False,
     ) -> None:
         self.has_drivetrain = has_drivetrain
+        self.interval_mean = interval_mean
         self.gap_limit_s = gap_s
+        self.gap_factor = gap_factor
         self.fast_dt_s = fast_dt_s
         self.odometer_reset_m = odometer_reset_m
         self.counters = CleaningCounters()
@@ -167,6 +202,10 @@ class SampleCleaner:
         self._gap_bat_j = 0.0
         self._gap_drv_j = 0.0
         self.repaired = False
+        self.typical_dt_s = nan
+        self.power_ok = False
+        self._dts = [0.0] * RATE_WINDOW
+        self._n_dt = 0
 
     def push(
         self,
@@ -205,8 +244,16 @@ class SampleCleaner:
             self.started = True
         c.accepted += 1
         repaired = False
-        if 0.0 < dt < self.fast_dt_s:
-            c.high_rate += 1
+        if dt > 0.0:
+            if dt < self.fast_dt_s:
+                c.high_rate += 1
+            # the feed's own rate: median of the last RATE_WINDOW intervals
+            k = self._n_dt
+            self._dts[k % RATE_WINDOW] = dt
+            k += 1
+            self._n_dt = k
+            if k % RATE_WINDOW == 0 or (k < RATE_WINDOW and (k & (k - 1)) == 0 and k >= 4):
+                self._refresh_rate(k)
         self.dt_s = dt
         self.time_s = time_s
         # position and heading: hold through NaN
@@ -262,18 +309,25 @@ class SampleCleaner:
             else:
                 p_drv = math.nan
             t_prev = self._t_power
+            self.power_ok = True
             if t_prev == t_prev:
                 span = time_s - t_prev
-                if span > self.gap_limit_s:
+                # a gap is an interval long for this feed (an unknown rate: none yet)
+                if span > self.gap_limit_s and span > self.gap_factor * self.typical_dt_s:
                     c.gaps += 1
                     self.gap_s = span
                     self.gap_distance_m = d_new - self._d_power
-                half = 0.5 * span
-                e_bat = half * (self.battery_power_w + p_bat)
+                if self.interval_mean:
+                    e_bat = span * p_bat
+                else:
+                    e_bat = 0.5 * span * (self.battery_power_w + p_bat)
                 self.battery_energy_j += e_bat
                 self._gap_bat_j = e_bat
                 if self.has_drivetrain:
-                    e_drv = half * (self.drive_power_w + p_drv)
+                    if self.interval_mean:
+                        e_drv = span * p_drv
+                    else:
+                        e_drv = 0.5 * span * (self.drive_power_w + p_drv)
                     self.drive_energy_j += e_drv
                     self.aux_energy_j += e_bat - e_drv
                     self._gap_drv_j = e_drv
@@ -284,8 +338,21 @@ class SampleCleaner:
         else:
             c.power_missing += 1
             repaired = True
+            self.power_ok = False
         self.repaired = repaired
         return ACCEPTED
+
+    def _refresh_rate(self, n_intervals: int) -> None:
+        """Typical interval = median of the intervals in the window [s]."""
+        n = n_intervals if n_intervals < RATE_WINDOW else RATE_WINDOW
+        window = sorted(self._dts[:n])
+        half = n // 2
+        self.typical_dt_s = window[half] if n % 2 else 0.5 * (window[half - 1] + window[half])
+
+    @property
+    def gap_energy_j(self) -> float:
+        """Battery energy booked for the gap just reported (after any replacement) [J]."""
+        return self._gap_bat_j
 
     def replace_gap_energy(self, drive_energy_j: float, aux_energy_j: float) -> None:
         """Replace the energy just bridged over a gap with a better estimate [J].

@@ -50,6 +50,7 @@ from busenergy.telemetry.columns import (
     REQUIRED,
     TEXT_COLUMNS,
 )
+from busenergy.telemetry.leafspy import is_leafspy, read_leafspy
 
 FloatArray = npt.NDArray[np.float64]
 ObjectArray = npt.NDArray[np.object_]
@@ -474,6 +475,11 @@ def _unique_names(names: list[str]) -> list[str]:
 
 def _read_csv(path: Path, label: str, gz: bool) -> _Part:
     names = _read_header(path, label, gz)
+    if is_leafspy(names):
+        columns = read_leafspy(path)
+        n_rows = len(columns["time"])
+        note = f"{label}: a LeafSpy export, converted (busenergy.telemetry.leafspy)"
+        return _to_part(label, columns, n_rows, list(columns), "leafspy", [note])
     wanted = _check_header(label, names)
     notes: list[str] = []
     bad_lines: list[int] = []
