@@ -112,11 +112,13 @@ def _interval_means(frame: pd.DataFrame, idx: np.ndarray, pos: np.ndarray) -> di
 
 
 def _densify(frame: pd.DataFrame) -> pd.DataFrame:
-    """A mid-point row after each row but a vehicle's last (20 Hz from 10 Hz)."""
+    """A mid-point row between each two rows of a vehicle 0.5 s apart or less (20 Hz)."""
     parts = []
     for _vid, part in frame.groupby("vehicle_id", observed=True, sort=False):
-        a = part.iloc[:-1].reset_index(drop=True)
-        b = part.iloc[1:].reset_index(drop=True)
+        t = part["time"].to_numpy()
+        close = np.flatnonzero(np.diff(t) <= 0.5)  # no mid-point inside a gap (overnight)
+        a = part.iloc[close].reset_index(drop=True)
+        b = part.iloc[close + 1].reset_index(drop=True)
         mid = a.copy()
         for col in part.columns:
             if part[col].dtype.kind == "f":
@@ -132,8 +134,7 @@ def _densify(frame: pd.DataFrame) -> pd.DataFrame:
             )
         both = pd.concat([part.reset_index(drop=True), mid], ignore_index=True)
         order = np.argsort(
-            np.concatenate((np.arange(len(part)) * 2.0, np.arange(len(mid)) * 2.0 + 1.0)),
-            kind="stable",
+            np.concatenate((np.arange(len(part)) * 2.0, close * 2.0 + 1.0)), kind="stable"
         )
         parts.append(both.iloc[order])
     out = pd.concat(parts, ignore_index=True)
