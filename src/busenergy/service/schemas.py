@@ -39,6 +39,9 @@ class PredictionModel(BaseModel):
     drive_measured_kwh: float | None = Field(None, description="Drive-train energy [kWh].")
     aux_measured_kwh: float | None = Field(None, description="Auxiliary energy [kWh].")
     checks: int | None = Field(None, description="Bit mask of the system checks.")
+    bridged_kwh: float | None = Field(
+        None, description="Part of measured_kwh modelled over data gaps [kWh]."
+    )
 
     model_config = ConfigDict(extra="allow")
 
@@ -95,6 +98,10 @@ class TripModel(BaseModel):
     aux_gain: float | None = Field(None, description="Final auxiliary gain estimate [1].")
     flags: str = Field("", description="Semicolon-separated flags raised during the trip.")
     n_samples: int = Field(0, description="Samples used during the trip.")
+    bridged_s: float | None = Field(None, description="Time in data gaps, bridged [s].")
+    bridged_kwh: float | None = Field(
+        None, description="Part of measured_kwh modelled over those gaps [kWh]."
+    )
 
     model_config = ConfigDict(extra="allow")
 

@@ -1,0 +1,91 @@
+"""Senders of telemetry and predictions to a busenergy service (HTTP, NATS, MQTT).
+
+- :mod:`busenergy.uplink.protocol`: the :class:`Uplink` protocol the on-board agent and
+  ``busenergy publish`` send through, :class:`UplinkError`, the broker names and the
+  service's JSON :class:`Ack` (stdlib only: safe to import anywhere).
+- :func:`open_uplink`: the uplink for a URL, ``http://``, ``nats://`` or ``mqtt://``
+  (:mod:`~busenergy.uplink.http`, :mod:`~busenergy.uplink.nats`,
+  :mod:`~busenergy.uplink.mqtt`; each imports its client library only when used).
+- :mod:`busenergy.uplink.publish`: ``busenergy publish``, telemetry files sent as the buses
+  would, with back-pressure and retries.
+"""
+
+from __future__ import annotations
+
+from urllib.parse import urlsplit
+
+from busenergy.uplink.protocol import (
+    DELIVERED,
+    KINDS,
+    Ack,
+    AckingUplink,
+    Uplink,
+    UplinkError,
+    mqtt_topic,
+    nats_subject,
+)
+
+#: URL schemes :func:`open_uplink` takes.
+SCHEMES: tuple[str, ...] = ("http", "https", "nats", "mqtt")
+
+
+def open_uplink(
+    url: str,
+    ack_timeout_s: float = 5.0,
+    max_in_flight: int = 16,
+) -> AckingUplink:
+    """The uplink for ``url``; it connects on the first send.
+
+    Parameters
+    ----------
+    url : str
+        ``http://HOST:PORT`` (the service's HTTP ingest), ``nats://HOST:PORT`` or
+        ``mqtt://HOST:PORT`` (the broker the service takes telemetry from).
+    ack_timeout_s : float
+        Time to wait for each acknowledgement [s].
+    max_in_flight : int
+        Concurrent sends the caller makes at most (HTTP connections, MQTT in-flight
+        messages) [1].
+
+    Returns
+    -------
+    AckingUplink
+        ``send``/``close`` (the :class:`Uplink` protocol) and ``deliver`` (the ack).
+
+    Raises
+    ------
+    UplinkError
+        For a URL of another scheme or without a host (not transient).
+    """
+    parts = urlsplit(url)
+    if parts.scheme not in SCHEMES or not parts.hostname:
+        raise UplinkError(
+            f"cannot send to {url!r}: give the service's http://HOST:PORT, or the broker's "
+            "nats://HOST:PORT or mqtt://HOST:PORT",
+            transient=False,
+        )
+    if parts.scheme in ("http", "https"):
+        from busenergy.uplink.http import HttpUplink
+
+        return HttpUplink(url, ack_timeout_s=ack_timeout_s, max_connections=max_in_flight)
+    if parts.scheme == "nats":
+        from busenergy.uplink.nats import NatsUplink
+
+        return NatsUplink(url, ack_timeout_s=ack_timeout_s)
+    from busenergy.uplink.mqtt import MqttUplink
+
+    return MqttUplink(url, ack_timeout_s=ack_timeout_s, max_inflight=max(20, max_in_flight))
+
+
+__all__ = [
+    "DELIVERED",
+    "KINDS",
+    "SCHEMES",
+    "Ack",
+    "AckingUplink",
+    "Uplink",
+    "UplinkError",
+    "mqtt_topic",
+    "nats_subject",
+    "open_uplink",
+]
