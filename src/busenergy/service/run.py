@@ -6,9 +6,10 @@ loop: loads the routes, opens the store, builds the :class:`FleetService` and it
 a second (reorder buffers, gauges, stale vehicles), starts the broker transports named
 (``--nats``, ``--mqtt``), and on SIGTERM or SIGINT shuts down in order:
 
-1. the brokers' transports stop (no more telemetry from them);
-2. :meth:`FleetService.stop`: held batches are processed, running trips are stored as
-   ``abandoned`` with their data so far, the streams end (HTTP ingest now answers 503);
+1. :meth:`FleetService.stop`: held batches are processed, running trips are stored as
+   ``abandoned`` with their data so far and published as trip events (also on the
+   brokers), the streams end; ingest now answers ``unavailable`` (HTTP 503);
+2. the brokers' transports stop;
 3. uvicorn stops listening and closes the remaining connections;
 4. the store is closed; the summary is logged and :func:`run_service` returns.
 
@@ -364,9 +365,11 @@ async def run_service(
             reason.append("stop requested")
         waiter.cancel()
         ticker.cancel()
-        await _stop_transports(started)
         t0 = time.perf_counter()
+        # the service first: the trips it stores at shutdown still go out on the brokers;
+        # telemetry arriving meanwhile is answered "unavailable" (the sender sends it again)
         ended = service.stop()
+        await _stop_transports(started)
         for trip in ended:
             log.info(
                 "running trip %s of vehicle %s stored as %s at shutdown (%.0f m, %.3f kWh)",
