@@ -13,4 +13,11 @@ Layers, bottom to top (each depends only on the ones above it in this list):
 - ``cli``        the ``busenergy`` command
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("busenergy")
+    """The installed version (package metadata, from ``pyproject.toml``)."""
+except PackageNotFoundError:  # pragma: no cover - run from a source tree never installed
+    __version__ = "0+unknown"
+

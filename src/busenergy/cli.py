@@ -28,6 +28,29 @@ app = typer.Typer(
 profile_app = typer.Typer(no_args_is_help=True, help="Build and inspect reference profiles.")
 app.add_typer(profile_app, name="profile")
 
+
+def _print_version(value: bool) -> None:
+    if value:
+        from busenergy import __version__
+
+        typer.echo(f"busenergy {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main_options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_print_version,
+            is_eager=True,
+            help="Print the installed version and exit.",
+        ),
+    ] = False,
+) -> None:
+    """Energy prediction for battery-electric city buses."""
+
 # soft_wrap: messages are never broken into several lines at the terminal width (80 columns
 # when not a terminal), so an error is one line on stderr (CONTRACT.md "Commands").
 out = Console(soft_wrap=True)
@@ -425,6 +448,15 @@ def simulate_cmd(
     fmt: Annotated[
         str, typer.Option("--format", help="csv, parquet or csv,parquet.")
     ] = "csv,parquet",
+    public_data: Annotated[
+        Path | None,
+        typer.Option(
+            "--public-data",
+            envvar="BUSENERGY_PUBLIC_DATA",
+            help="Build BT and CNS-130 from the raw OSM/SRTM/GTFS files in this folder "
+            "(osm/, srtm/, gtfs/) instead of the packaged routes.",
+        ),
+    ] = None,
 ) -> None:
     """Simulate a fleet's service days: contract telemetry, ground truth, routes file."""
     with _errors():
@@ -443,18 +475,22 @@ def simulate_cmd(
             charger=charger,
             formats=tuple(f.strip() for f in fmt.split(",") if f.strip()),
             console=out,
+            data_dir=public_data,
         )
 
 
 def _register_live_commands() -> None:
     """The live system's commands live beside their layers (each imports its heavy
     dependencies only when run); they are registered here."""
-    from busenergy.onboard.cli import register as register_onboard
-    from busenergy.service.cli import register as register_serve
-    from busenergy.uplink.cli import register as register_publish
+    import importlib
+    import importlib.util
 
-    for register in (register_serve, register_publish, register_onboard):
-        register(app)
+    # Registered once their modules exist (they are being built in parallel).
+    for name in ("busenergy.service.cli", "busenergy.uplink.cli", "busenergy.onboard.cli"):
+        if importlib.util.find_spec(name.rsplit(".", 1)[0]) is None:
+            continue
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name).register(app)
 
 
 _register_live_commands()

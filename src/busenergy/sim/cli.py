@@ -9,13 +9,16 @@ prints a summary.
 Built-in route pairs (:data:`ROUTE_PAIRS`):
 
 ===========  =================================================  ====================
-name         routes                                             data
+name         routes                                             made from
 ===========  =================================================  ====================
-``401``      401-A, 401-B (the source's Eindhoven line 401)     package
-``BT``       BT-A, BT-B (north of Bayreuth, OSM + SRTM)         public data folder
-``CNS-130``  CNS-130-A, CNS-130-B (Sunbus Cairns 130, GTFS)     public data folder
+``401``      401-A, 401-B (the source's Eindhoven line 401)     hand-drawn path
+``BT``       BT-A, BT-B (north of Bayreuth, OSM + SRTM)         OSM, SRTM
+``CNS-130``  CNS-130-A, CNS-130-B (Sunbus Cairns 130, GTFS)     GTFS
 ``all``      every pair above
 ===========  =================================================  ====================
+
+Every pair's geometry is package data (:mod:`busenergy.sim.geo.builtin`); with a public
+data folder (``data_dir``, ``--public-data``) BT and CNS-130 are built from its raw files.
 
 Each pair is simulated as its own fleet (own depot, climate and time zone: a bus never
 "deadheads" from Eindhoven to Cairns), with ``buses`` buses per pair. With one pair the
@@ -55,7 +58,8 @@ class RoutePair:
     route_ids : tuple of str
         Ids of its two routes, (A, B).
     needs_public_data : bool
-        True when its geometry is built from the public data folder.
+        True when its geometry was made from public data (OSM, SRTM, GTFS): packaged,
+        or rebuilt from a public data folder when one is given.
     climate : WeatherModel
         The place's weather (its ``seed`` is replaced by the simulation's).
     """
@@ -328,15 +332,15 @@ def run_simulate(
     console : rich.console.Console
         Where the summary is printed.
     data_dir : path, optional
-        Public data folder (default: :func:`busenergy.sim.geo.public_data_dir`'s search).
+        Public data folder to build BT and CNS-130 from (default: the packaged routes).
 
     Raises
     ------
     InputError
         For an unknown route pair, fault, format or bus type, before anything is written.
     SimulationError
-        When the public data folder is missing for a pair that needs it, or the
-        configuration cannot be run.
+        When a given public data folder lacks a file a pair needs, or the configuration
+        cannot be run.
     """
     t0 = _time.perf_counter()
     pairs = parse_route_pairs(routes)

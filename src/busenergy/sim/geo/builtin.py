@@ -1,20 +1,27 @@
 """Built-in example routes.
 
 =================  ==============================================================  =========
-id                 what                                                            data
+id                 what                                                            made from
 =================  ==============================================================  =========
-``401-A``          the source's line 401, Eindhoven Station -> Airport (8.6 km)    package
-``401-B``          line 401 back, Flight Forum -> Eindhoven Station                package
+``401-A``          the source's line 401, Eindhoven Station -> Airport (8.6 km)    hand-drawn
+``401-B``          line 401 back, Flight Forum -> Eindhoven Station                hand-drawn
 ``BT-A``/``BT-B``  Neudrossenfeld - Altenplos (Heinersreuth) - Unterkonnersreuth,  OSM+SRTM
                    north of Bayreuth: real roads, bus stops, signals and hills
 ``CNS-130-A/B``    Sunbus Cairns 130, City - Raintrees via Edge Hill               GTFS
 =================  ==============================================================  =========
 
-Line 401 is a hand-drawn illustrative path (``busenergy/data/route_401.json``) through the
-SYSTEM.md 4 geofences, with a synthetic gentle height profile (Eindhoven is flat, about
-17-22 m, and the shared data holds no SRTM tile for it). Its routes-file zones are exactly
-SYSTEM.md's (:data:`SYSTEM_MD_ZONES`). The other routes are built from the public data
-folder (``SOURCES.md``), found by :func:`public_data_dir`.
+Every built-in route comes from package data only. Line 401 is a hand-drawn illustrative
+path (``busenergy/data/route_401.json``) through the SYSTEM.md 4 geofences, with a synthetic
+gentle height profile (Eindhoven is flat, about 17-22 m, and there is no SRTM tile for it
+here); its routes-file zones are exactly SYSTEM.md's (:data:`SYSTEM_MD_ZONES`). BT and
+CNS-130 were built from the public OSM extract, SRTM tiles and GTFS feed by
+:func:`build_bayreuth_routes` and :func:`build_cairns_routes`, and are shipped processed
+(``busenergy/data/routes_BT.npz``, ``routes_CNS-130.npz``, written by
+``scripts/build_builtin_routes.py``; licences in ``busenergy/data/LICENSES.md``).
+
+:func:`bayreuth_routes` and :func:`cairns_routes` read the packaged routes; given a
+``data_dir`` (a folder laid out like the public data: ``osm/``, ``srtm/``, ``gtfs/``) they
+build the routes from the raw files there instead, as the build script does.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import numpy.typing as npt
 
 from busenergy.errors import SimulationError
 from busenergy.routes.config import Route, Zone
+from busenergy.sim.geo.archive import packaged_geometry
 from busenergy.sim.geo.elevation import SrtmTiles
 from busenergy.sim.geo.geodesy import cumulative_distance_m, enu_from_latlon
 from busenergy.sim.geo.gtfs import geometry_from_gtfs
@@ -75,7 +83,11 @@ BAYREUTH_WAYPOINTS: tuple[tuple[str, float, float], ...] = (
 
 def public_data_dir(data_dir: str | Path | None = None) -> Path:
     """The public data folder: ``data_dir``, else ``$BUSENERGY_PUBLIC_DATA``, else
-    ``../shared/data/public`` beside the repository; SimulationError lists where it looked."""
+    ``../shared/data/public`` beside the repository; SimulationError lists where it looked.
+
+    Only building routes from raw files needs it (the build script, ``data_dir``
+    arguments); the built-in routes are package data.
+    """
     tried: list[Path] = []
     if data_dir is not None:
         tried.append(Path(data_dir))
@@ -156,7 +168,24 @@ def _signals_on_path(geom: RouteGeometry, sig: FloatArray, within_m: float = 20.
 
 
 def bayreuth_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry]:
-    """The BT route both ways from the OSM extract north of Bayreuth and SRTM tiles."""
+    """The BT route both ways: packaged, or built from the raw files in ``data_dir``."""
+    if data_dir is None:
+        return packaged_geometry("BT")
+    return build_bayreuth_routes(data_dir)
+
+
+def cairns_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry]:
+    """CNS-130 both ways: packaged, or built from the raw GTFS feed in ``data_dir``."""
+    if data_dir is None:
+        return packaged_geometry("CNS-130")
+    return build_cairns_routes(data_dir)
+
+
+def build_bayreuth_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry]:
+    """The BT route both ways from the OSM extract north of Bayreuth and SRTM tiles.
+
+    Reads ``osm/north-bayreuth.osm.gz`` and ``srtm/`` of :func:`public_data_dir`.
+    """
     root = public_data_dir(data_dir)
     road = load_osm_graph(root / "osm" / "north-bayreuth.osm.gz")
     srtm = SrtmTiles(root / "srtm")
@@ -176,8 +205,11 @@ def bayreuth_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeomet
     return {"BT-A": a, "BT-B": b}
 
 
-def cairns_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry]:
-    """Sunbus Cairns route 130 both ways from the shared GTFS feed (flat: no SRTM tile)."""
+def build_cairns_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry]:
+    """Sunbus Cairns route 130 both ways from the GTFS feed (flat: no SRTM tile).
+
+    Reads ``gtfs/cairns_gtfs.zip`` of :func:`public_data_dir`.
+    """
     feed = public_data_dir(data_dir) / "gtfs" / "cairns_gtfs.zip"
     return {
         rid: geometry_from_gtfs(
@@ -188,7 +220,8 @@ def cairns_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry
 
 
 def builtin_routes(data_dir: str | Path | None = None) -> dict[str, RouteGeometry]:
-    """Every built-in route by id (see the module table); reads the public data folder."""
+    """Every built-in route by id (see the module table): package data, or BT and CNS-130
+    built from the raw files in ``data_dir``."""
     out = line_401()
     out.update(bayreuth_routes(data_dir))
     out.update(cairns_routes(data_dir))
@@ -203,7 +236,7 @@ def write_builtin_routes_file(
 ) -> list[Route]:
     """Write the built-in routes as a routes file (line 401 with SYSTEM.md's zones).
 
-    ``include_public=False`` writes line 401 only, needing no data folder.
+    ``include_public=False`` writes line 401 only.
     """
     geoms = builtin_routes(data_dir) if include_public else line_401()
     return write_routes_file(geoms.values(), path, unladen_mass_kg, zones=SYSTEM_MD_ZONES)
@@ -214,6 +247,8 @@ __all__ = [
     "PUBLIC_DATA_ENV",
     "SYSTEM_MD_ZONES",
     "bayreuth_routes",
+    "build_bayreuth_routes",
+    "build_cairns_routes",
     "builtin_routes",
     "cairns_routes",
     "line_401",
