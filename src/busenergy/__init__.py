@@ -20,4 +20,3 @@ try:
     """The installed version (package metadata, from ``pyproject.toml``)."""
 except PackageNotFoundError:  # pragma: no cover - run from a source tree never installed
     __version__ = "0+unknown"
-

@@ -51,6 +51,7 @@ def _main_options(
 ) -> None:
     """Energy prediction for battery-electric city buses."""
 
+
 # soft_wrap: messages are never broken into several lines at the terminal width (80 columns
 # when not a terminal), so an error is one line on stderr (CONTRACT.md "Commands").
 out = Console(soft_wrap=True)

@@ -10,7 +10,8 @@ import pandas as pd
 from busenergy.sim.physics import drive_power, motor_inverter_loss_w
 from busenergy.sim.vehicles import BusType
 
-CYCLES = Path("/work/shared/data/public/bus_cycles")
+CYCLES = Path(__file__).resolve().parents[1] / "fixtures" / "public" / "bus_cycles"
+"""ADVISOR bus cycles, byte copies with their licence (tests/fixtures/public/ORIGIN.md)."""
 
 
 def load_cycle(name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -177,3 +177,38 @@ def test_diverted_trip_does_not_swallow_the_next(tmp_path):
     found = _detected_vs_truth(FaultConfig(diverted_trips=1), 5, 8, tmp_path)
     for rid, (records, truth) in found.items():
         assert len(records) == len(truth), rid
+
+
+def _simulate_bt(out, *extra):
+    args = ["simulate", "--out", str(out), "--route", "BT", "--buses", "1", "--days", "1"]
+    args += ["--trips-per-day", "2", "--format", "csv", "--seed", "3", *extra]
+    return CliRunner().invoke(app, args, env={"BUSENERGY_PUBLIC_DATA": ""})
+
+
+def test_public_data_option_rebuilds_the_same_routes(tmp_path, public_fixtures):
+    # Packaged BT against BT built from raw OSM/SRTM files (the in-repository extracts):
+    # the same bytes, so shipping processed geometry changed nothing.
+    packaged = _simulate_bt(tmp_path / "packaged")
+    rebuilt = _simulate_bt(tmp_path / "rebuilt", "--public-data", str(public_fixtures))
+    assert packaged.exit_code == 0, packaged.output
+    assert rebuilt.exit_code == 0, rebuilt.output
+    for name in ("telemetry.csv", "truth.csv", "routes.toml", "ATTRIBUTION.txt"):
+        assert (tmp_path / "packaged" / name).read_bytes() == (
+            tmp_path / "rebuilt" / name
+        ).read_bytes(), name
+
+
+def test_public_data_folder_without_the_files_is_a_clear_error(tmp_path):
+    (tmp_path / "mine" / "osm").mkdir(parents=True)
+    result = _simulate_bt(tmp_path / "out", "--public-data", str(tmp_path / "mine"))
+    assert result.exit_code == 2
+    assert "busenergy: error: OSM extract" in result.output
+    assert "does not exist" in result.output
+
+
+def test_version_comes_from_the_package_metadata():
+    from importlib.metadata import version
+
+    result = CliRunner().invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.output == f"busenergy {version('busenergy')}\n"

@@ -1,6 +1,6 @@
 """Validation of the physics against FASTSim 3 and published e-bus consumption.
 
-Cycles: ADVISOR bus cycles in /work/shared/data/public/bus_cycles (SOURCES.md).
+Cycles: ADVISOR bus cycles in tests/fixtures/public/bus_cycles (ORIGIN.md there).
 FASTSim 3.1.0 (NREL, PyPI) has no bus among its bundled vehicles; we take its
 ``2022_Renault_Zoe_ZE50_R135.yaml`` BEV and override mass, C_d, A_f, f_r, wheel radius,
 wheel inertia (= our rotating-mass factor), driveline efficiency and the motor efficiency

@@ -90,21 +90,29 @@ def test_missing_public_data_says_where_it_looked(tmp_path):
         public_data_dir(tmp_path)
 
 
-def test_public_data_dir_from_environment(monkeypatch):
-    try:
-        root = public_data_dir()
-    except SimulationError as exc:
-        pytest.skip(str(exc))
-    monkeypatch.setenv("BUSENERGY_PUBLIC_DATA", str(root))
-    assert public_data_dir() == root
+def test_public_data_dir_from_environment(monkeypatch, public_fixtures):
+    monkeypatch.setenv("BUSENERGY_PUBLIC_DATA", str(public_fixtures))
+    assert public_data_dir() == public_fixtures
+    explicit = public_fixtures / "osm" / ".."
+    assert public_data_dir(explicit) == explicit  # an explicit folder wins over the variable
 
 
-@pytest.mark.slow
+def test_builtin_routes_need_no_public_data(monkeypatch, tmp_path):
+    # A clone without ../shared: the search finds nothing, and the built-ins still load.
+    monkeypatch.setenv("BUSENERGY_PUBLIC_DATA", str(tmp_path / "nowhere"))
+    monkeypatch.chdir(tmp_path)
+    import busenergy.sim.geo.builtin as builtin
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError("the built-in routes must not look for raw public data")
+
+    monkeypatch.setattr(builtin, "public_data_dir", refuse)
+    routes = builtin.builtin_routes()
+    assert set(routes) == {"401-A", "401-B", "BT-A", "BT-B", "CNS-130-A", "CNS-130-B"}
+
+
 def test_all_builtin_routes():
-    try:
-        routes = builtin_routes()
-    except SimulationError as exc:
-        pytest.skip(str(exc))
+    routes = builtin_routes()  # package data only
     assert {"401-A", "401-B", "BT-A", "BT-B", "CNS-130-A", "CNS-130-B"} <= set(routes)
     for rid, g in routes.items():
         assert g.route_id == rid

@@ -8,7 +8,6 @@ import pytest
 from numpy.testing import assert_allclose
 
 from busenergy.errors import SimulationError
-from busenergy.sim.geo import public_data_dir
 from busenergy.sim.geo.elevation import (
     DEFAULT_MAX_GRADE,
     SrtmTiles,
@@ -19,11 +18,10 @@ from busenergy.sim.geo.elevation import (
 
 
 @pytest.fixture(scope="module")
-def srtm_dir() -> Path:
-    try:
-        return public_data_dir() / "srtm"
-    except SimulationError as exc:
-        pytest.skip(str(exc))
+def srtm_dir(public_fixtures: Path) -> Path:
+    """The two SRTM3 tiles north of Bayreuth, heights kept around the OSM extract
+    (tests/fixtures/public/ORIGIN.md)."""
+    return public_fixtures / "srtm"
 
 
 def _write_plane_tile(path: Path, voids: bool = False) -> np.ndarray:

@@ -1,4 +1,8 @@
-"""Routes from the Cairns GTFS feed (Sunbus Cairns, TransLink Queensland)."""
+"""Routes from the Cairns GTFS feed (Sunbus Cairns, TransLink Queensland).
+
+The feed in ``tests/fixtures/public/gtfs`` holds every route and trip of the public feed and
+the stop times, shapes and stops of route 130 (ORIGIN.md there).
+"""
 
 from pathlib import Path
 
@@ -7,16 +11,13 @@ import pytest
 from numpy.testing import assert_allclose
 
 from busenergy.errors import SimulationError
-from busenergy.sim.geo import geometry_from_gtfs, list_gtfs_routes, public_data_dir
+from busenergy.sim.geo import geometry_from_gtfs, list_gtfs_routes
 from busenergy.sim.geo.geodesy import cumulative_distance_m, haversine_m
 
 
 @pytest.fixture(scope="module")
-def feed_path() -> Path:
-    try:
-        return public_data_dir() / "gtfs" / "cairns_gtfs.zip"
-    except SimulationError as exc:
-        pytest.skip(str(exc))
+def feed_path(public_fixtures: Path) -> Path:
+    return public_fixtures / "gtfs" / "cairns_gtfs.zip"
 
 
 @pytest.fixture(scope="module")

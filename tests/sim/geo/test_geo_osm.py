@@ -1,4 +1,8 @@
-"""Routes from OpenStreetMap: parsing, one-way streets, speed limits, signals, stops."""
+"""Routes from OpenStreetMap: parsing, one-way streets, speed limits, signals, stops.
+
+Real data: the corridor of the OSM extract north of Bayreuth around the BT route in
+``tests/fixtures/public/osm`` (ORIGIN.md there; (C) OpenStreetMap contributors, ODbL).
+"""
 
 from pathlib import Path
 
@@ -7,7 +11,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from busenergy.errors import SimulationError
-from busenergy.sim.geo import SrtmTiles, public_data_dir
+from busenergy.sim.geo import SrtmTiles
 from busenergy.sim.geo.builtin import BAYREUTH_WAYPOINTS
 from busenergy.sim.geo.elevation import DEFAULT_MAX_GRADE
 from busenergy.sim.geo.geodesy import haversine_m
@@ -21,11 +25,8 @@ from busenergy.sim.geo.osm import (
 
 
 @pytest.fixture(scope="module")
-def public() -> Path:
-    try:
-        return public_data_dir()
-    except SimulationError as exc:
-        pytest.skip(str(exc))
+def public(public_fixtures: Path) -> Path:
+    return public_fixtures
 
 
 @pytest.fixture(scope="module")
@@ -127,11 +128,20 @@ def test_bayreuth_route_is_connected_and_real(road, public):
     assert np.all(np.diff(g.distance_m) <= 5.0 + 1e-9)
 
 
-def test_route_without_bus_stops_gets_default_spacing(road):
-    # Through the hamlets east of Theta: no bus stop nodes on the way.
-    g = geometry_from_osm(
-        road, [(49.98461, 11.57312), (49.99457, 11.56393)], "X", "Euben - Haselhof"
+def test_route_without_bus_stops_gets_default_spacing(tmp_path):
+    # A straight 2.1 km road with no bus stop nodes (0.03 deg of longitude at 50 N).
+    nodes = "".join(
+        f'<node id="{i + 1}" lat="50.0" lon="{11.5 + 0.003 * i:.3f}" version="1"/>'
+        for i in range(11)
     )
+    nds = "".join(f'<nd ref="{i + 1}"/>' for i in range(11))
+    xml = (
+        f'<?xml version="1.0"?><osm version="0.6">{nodes}<way id="1" version="1">{nds}'
+        '<tag k="highway" v="secondary"/></way></osm>'
+    )
+    (tmp_path / "road.osm").write_text(xml, encoding="utf-8")
+    road = load_osm_graph(tmp_path / "road.osm")
+    g = geometry_from_osm(road, [(50.0, 11.5), (50.0, 11.53)], "X", "West - East")
     d = np.diff([s.distance_m for s in g.stops])
     assert all(s.name.startswith("X stop ") for s in g.stops)
     assert len(g.stops) >= 3

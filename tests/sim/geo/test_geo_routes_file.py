@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from busenergy.errors import SimulationError
 from busenergy.routes.config import load_routes
 from busenergy.sim.geo import (
     SYSTEM_MD_ZONES,
@@ -32,10 +31,7 @@ def test_line_401_round_trips_with_system_md_zones(tmp_path):
 
 @pytest.mark.slow
 def test_all_builtins_round_trip_and_zones_hold_the_terminals(tmp_path):
-    try:
-        geoms = builtin_routes()
-    except SimulationError as exc:
-        pytest.skip(str(exc))
+    geoms = builtin_routes()
     path = tmp_path / "routes.toml"
     write_routes_file(geoms.values(), path, 18000.0, extra={"bus_type": "12 m BEV"})
     loaded = load_routes(path)

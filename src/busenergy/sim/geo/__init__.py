@@ -4,12 +4,15 @@ Layers, bottom up: :mod:`.geodesy` (distances, bearings, local projection) and
 :mod:`.elevation` (SRTM tiles, profile smoothing) are pure functions; :mod:`.polyline`
 turns a polyline into a :class:`~busenergy.sim.route_geometry.RouteGeometry`;
 :mod:`.gtfs` and :mod:`.osm` feed it from real data; :mod:`.routes_file` writes the
-contract routes file; :mod:`.builtin` holds the example routes.
+contract routes file; :mod:`.builtin` holds the example routes, shipped processed through
+:mod:`.archive`.
 """
 
 from busenergy.sim.geo.builtin import (
     SYSTEM_MD_ZONES,
     bayreuth_routes,
+    build_bayreuth_routes,
+    build_cairns_routes,
     builtin_routes,
     cairns_routes,
     line_401,
@@ -48,6 +51,8 @@ __all__ = [
     "SrtmTiles",
     "bayreuth_routes",
     "bearing_deg",
+    "build_bayreuth_routes",
+    "build_cairns_routes",
     "builtin_routes",
     "cairns_routes",
     "circular_difference_deg",
