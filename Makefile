@@ -1,12 +1,14 @@
 # busenergy: `make demo` runs the main job on the embedded default (SQLite, no broker);
-# `make test` installs what the tests need, starts the services they use and runs them all.
+# `make test` installs what the tests need, starts the services they use and runs them all,
+# then again in a bare copy of the repository (no ../shared beside it, no test may skip),
+# then builds the wheel and runs it from a fresh virtual environment outside the repository.
 
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO   := out/demo
 
-.PHONY: install test lint demo bench clean
+.PHONY: install test lint self-contained wheel demo bench clean
 
 # the hot path is compiled with mypyc (setup.py): rebuild when one of its sources changes
 HOT_PATH := src/busenergy/telemetry/cleaning.py src/busenergy/routes/detector.py \
@@ -27,6 +29,17 @@ lint: install
 test: install lint
 	bash scripts/services.sh
 	$(BIN)/python -m pytest -q -p no:cacheprovider
+	bash scripts/check_self_contained.sh
+	bash scripts/check_wheel.sh $(BIN)/python
+
+# the suite in a copy of the repository with nothing beside it (part of `make test`)
+self-contained: install
+	bash scripts/services.sh
+	bash scripts/check_self_contained.sh
+
+# sdist + wheel, installed and run outside the repository (part of `make test`)
+wheel: install
+	bash scripts/check_wheel.sh $(BIN)/python
 
 demo: install
 	rm -rf $(DEMO)
@@ -44,4 +57,4 @@ bench: install
 	$(BIN)/python benchmarks/bench_engine.py
 
 clean:
-	rm -rf out .pytest_cache .hypothesis
+	rm -rf out .pytest_cache .hypothesis dist
