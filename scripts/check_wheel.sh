@@ -10,6 +10,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 repo=$PWD
 python=${1:-$repo/.venv/bin/python}
+# absolute (we change directory below), without resolving the venv's symlink
+python="$(cd "$(dirname "$python")" && pwd)/$(basename "$python")"
 work=$(mktemp -d "${TMPDIR:-/tmp}/busenergy-wheel.XXXXXX")
 [ "${KEEP:-}" = 1 ] || trap 'rm -rf "$work"' EXIT
 echo "check_wheel: building in $work"
