@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 from numpy.testing import assert_allclose
 
@@ -72,6 +73,20 @@ def test_fleet_view_lists_every_bus(page: Any, live: Live, publishers: Publisher
     assert page.get_attribute("th[data-key=vehicle_id]", "aria-sort") == "ascending"
 
 
+def _held_still(live: Live, path: str, timeout_s: float = 10.0) -> Any:
+    """``path``'s answer once two answers 0.5 s apart are equal (the publishers are paused,
+    and what they had sent is processed)."""
+    deadline = time.monotonic() + timeout_s
+    last = live.get(path)
+    while time.monotonic() < deadline:
+        time.sleep(0.5)
+        now = live.get(path)
+        if now == last:
+            return now
+        last = now
+    raise AssertionError(f"{path} kept changing for {timeout_s} s: {last}")
+
+
 def test_driver_view_numbers_equal_the_api(page: Any, live: Live, publishers: Publishers) -> None:
     _wait_api(
         live,
@@ -83,13 +98,15 @@ def test_driver_view_numbers_equal_the_api(page: Any, live: Live, publishers: Pu
     for p in procs:
         p.send_signal(signal.SIGSTOP)  # freeze the fleet: the API's latest values hold still
     try:
-        time.sleep(1.0)
-        api = live.get("/api/vehicles/bus1")
+        api = _held_still(live, "/api/vehicles/bus1")
         assert api["state"] == "on_trip"
-        # the page polls every second and takes the newest prediction of stream and API
+        # the page polls every second and takes the newest prediction of stream and API;
+        # the prediction (measured) and the latest sample (soc) may come in different polls
         page.wait_for_function(
-            "t => document.querySelector('[data-field=measured]').dataset.value === String(t)",
-            arg=api["measured_kwh"],
+            """([m, soc]) => {
+                const v = (f) => document.querySelector(`[data-field=${f}]`).dataset.value;
+                return v('measured') === String(m) && v('soc') === String(soc); }""",
+            arg=[api["measured_kwh"], api["soc"]],
             timeout=5_000,
         )
         fields = {
@@ -189,6 +206,120 @@ def test_stale_bus_is_marked(page: Any, live: Live, publishers: Publishers) -> N
     page.wait_for_selector("#trip-light:not([data-state=stale])", timeout=15_000)
 
 
+def _mid_trip(
+    live: Live, vehicle_id: str, lo_m: float = 300.0, hi_m: float = 1000.0, timeout_s: float = 90.0
+) -> dict[str, Any]:
+    """The bus's API object once it is on a trip between ``lo_m`` and ``hi_m`` into it."""
+    deadline = time.monotonic() + timeout_s
+    v: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        try:
+            v = live.get(f"/api/vehicles/{vehicle_id}")
+        except httpx.HTTPStatusError:  # not reported yet
+            time.sleep(0.2)
+            continue
+        if v["state"] == "on_trip" and v["distance"] is not None and lo_m < v["distance"] < hi_m:
+            return v
+        time.sleep(0.2)
+    raise AssertionError(f"{vehicle_id} was not {lo_m:.0f}-{hi_m:.0f} m into a trip: {v}")
+
+
+#: The driver view's trip label, its chart's trip, points and first/last distance [m].
+_DRIVER_STATE = """() => { const c = document.querySelector('#energy-chart').dataset;
+    return { label: document.querySelector('#d-trip').textContent, trip: c.trip || '',
+             points: +c.points, from: c.from === '' ? null : +c.from,
+             to: c.to === '' ? null : +c.to }; }"""
+
+
+def _wait_chart_from_start(page: Any, live: Live, vehicle_id: str, timeout_s: float = 20.0) -> None:
+    """Wait until the chart draws the running trip from its start to about where the bus is.
+
+    The trip label must be the API's trip; the chart more than 20 points, from the first
+    tenth of the distance done to at least 80 % of it.
+    """
+    deadline = time.monotonic() + timeout_s
+    shown: dict[str, Any] = {}
+    api: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        api = live.get(f"/api/vehicles/{vehicle_id}")
+        shown = page.evaluate(_DRIVER_STATE)
+        done = api["distance"]
+        if (
+            api["state"] == "on_trip"
+            and done is not None
+            and done > 200.0
+            and shown["label"] == f"trip {api['trip']}"
+            and shown["trip"] == api["trip"]
+            and shown["points"] > 20
+            and shown["from"] is not None
+            and shown["from"] <= 0.1 * done
+            and shown["to"] >= 0.8 * done
+        ):
+            return
+        page.wait_for_timeout(200)
+    raise AssertionError(f"the chart does not span the trip: shown {shown}, API {api}")
+
+
+def test_driver_view_shows_only_its_bus(page: Any, live: Live, publishers: Publishers) -> None:
+    """Leaving bus3's view for bus1's before bus3's had started: bus1's shows only bus1.
+
+    The view left is held mid-setup (its trace request answered only after the switch);
+    once answered it must start nothing (no poll, no stream writing into bus1's page).
+    """
+    _mid_trip(live, "bus1")
+    held: list[Any] = []
+    page.route("**/api/vehicles/bus3/trace", held.append)
+    page.goto(f"{live.url}/#/vehicle/bus3")
+    deadline = time.monotonic() + 10.0
+    while not held and time.monotonic() < deadline:
+        page.wait_for_timeout(20)
+    assert held, "bus3's view did not ask for its trace"
+    page.goto(f"{live.url}/#/vehicle/bus1")
+    page.wait_for_selector("#trip-light[data-state=on]", timeout=10_000)
+    try:
+        held[0].continue_()  # bus3's left view gets its answer now
+    except Exception:  # noqa: BLE001 - aborted by the view when it was left: also fine
+        pass
+    page.unroute("**/api/vehicles/bus3/trace")
+    # every label shown over 3 s (sampled every 20 ms) is one of bus1's trips
+    labels = page.evaluate(
+        """() => new Promise(done => { const seen = new Set(); const t0 = Date.now();
+            const iv = setInterval(() => { seen.add(document.querySelector('#d-trip').textContent);
+              if (Date.now() - t0 > 3000) { clearInterval(iv); done([...seen]); } }, 20); })"""
+    )
+    bus1_trips = {t["trip"] for t in live.get("/api/trips?vehicle_id=bus1")}
+    bus1_trips.add(live.get("/api/vehicles/bus1")["trip"])
+    shown_trips = {
+        lab.split()[-1] if lab.startswith("trip ") else lab.split()[2].rstrip(":")
+        for lab in labels
+        if lab.startswith(("trip ", "last trip "))
+    }
+    assert shown_trips and shown_trips <= bus1_trips, f"bus1's view showed {labels}"
+    assert page.text_content("#d-vehicle") == "bus1"
+    _wait_chart_from_start(page, live, "bus1")
+
+
+def test_driver_view_opened_mid_trip_draws_it_from_the_start(
+    page: Any, live: Live, publishers: Publishers
+) -> None:
+    """Opened mid-trip, the chart draws the trip from 0 km (the recorder's trace), also
+    when the first trace request fails (it is asked again when the predictions come)."""
+    _mid_trip(live, "bus1")
+    failed: list[str] = []
+
+    def fail_once(route: Any) -> None:
+        if not failed:
+            failed.append(route.request.url)
+            route.abort()
+        else:
+            route.continue_()
+
+    page.route("**/api/vehicles/bus1/trace", fail_once)
+    _open(page, live, "#/vehicle/bus1", "#trip-light[data-state=on]")
+    _wait_chart_from_start(page, live, "bus1")
+    assert failed, "the trace request was not made"
+
+
 def _finished_trip(live: Live) -> str:
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -203,7 +334,7 @@ def _views(live: Live) -> dict[str, tuple[str, str]]:
     trip = _finished_trip(live)
     return {
         "fleet": ("#/", "#fleet-table tr[data-vehicle]"),
-        "driver": ("#/vehicle/bus1", "#check-lights .light"),
+        "driver": ("#/vehicle/bus1", "#energy-chart:not([data-points='0'])"),
         "route": ("#/route/T-A", "#trips-table tbody tr th a"),
         "trip": (f"#/trip/{trip}", "#trip-chart[data-points]"),
     }

@@ -40,6 +40,11 @@ TRACE_COLUMNS: tuple[str, ...] = (
 #: Fractions of the route at which a trip's projection is kept as its forecast [1].
 FORECAST_FRACTIONS: tuple[float, ...] = (0.5, 0.9)
 
+#: A prediction of the same trip this much closer to the start than the one before means
+#: the engine re-anchored the trip (restarted it at the terminal): its trace starts again
+#: (the page's driver view does the same) [m].
+REANCHOR_M: float = 20.0
+
 
 def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
@@ -75,6 +80,7 @@ class TripTrace:
     summary: TripSummary | None = None
     _last_distance: float = -math.inf
     _last_time: float = -math.inf
+    _seen_distance: float = -math.inf
     _pending: Prediction | None = None
 
     @property
@@ -96,7 +102,19 @@ class TripTrace:
         }
 
     def add(self, p: Prediction, step_m: float, max_gap_s: float) -> None:
-        """Keep ``p`` if it is ``step_m`` past the last kept point or ``max_gap_s`` later."""
+        """Keep ``p`` if it is ``step_m`` past the last kept point or ``max_gap_s`` later.
+
+        A prediction well behind the one before (the trip was re-anchored) drops the points
+        and forecasts kept so far: they belong to a start that did not count.
+        """
+        if p.distance < self._seen_distance - REANCHOR_M:
+            self.columns = {c: [] for c in TRACE_COLUMNS}
+            self.forecasts.clear()
+            self._last_distance = -math.inf
+            self._last_time = -math.inf
+            self._pending = None
+        if math.isfinite(p.distance):
+            self._seen_distance = p.distance
         for frac in FORECAST_FRACTIONS:
             key = f"{frac:g}"
             if key not in self.forecasts and p.progress >= frac and math.isfinite(p.projected_kwh):
@@ -243,4 +261,4 @@ class TraceRecorder:
             self.finished.popitem(last=False)
 
 
-__all__ = ["FORECAST_FRACTIONS", "TRACE_COLUMNS", "TraceRecorder", "TripTrace"]
+__all__ = ["FORECAST_FRACTIONS", "REANCHOR_M", "TRACE_COLUMNS", "TraceRecorder", "TripTrace"]

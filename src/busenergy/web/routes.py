@@ -7,7 +7,8 @@ stored trips and the live stream. The page also needs, beyond that:
 endpoint                                       returns
 =============================================  ============================================
 ``GET /api/checks``                            the system checks (bits of ``checks``):
-                                               name, bit, label, what a failure means
+                                               name, bit, label, what a pass and what a
+                                               failure means
 ``GET /api/routes``                            every route: name, mass, zones, its stored
                                                profiles' metadata, buses on it, trip count
 ``GET /api/routes/{route_id}``                 one route: base and updated profiles (RCI,
@@ -70,17 +71,18 @@ FloatArray = npt.NDArray[np.float64]
 STATIC_DIR: Path = Path(str(resources.files("busenergy.web") / "static"))
 
 #: What each check means, for the lights' labels and tooltips (SYSTEM.md 9; the bits are
-#: :data:`busenergy.engine.checks.CHECKS`).
-CHECK_TEXT: dict[str, tuple[str, str]] = {
-    "can_ok": ("CAN data", "samples complete, about 10 Hz"),
-    "preprocess_ok": ("Pre-processing", "no GPS or power repair needed"),
-    "estimation_active": ("Estimating", "a trip is being estimated"),
-    "drive_ok": ("Drive-train", "drive estimate within 20 %"),
-    "aux_ok": ("Auxiliaries", "auxiliary estimate within 20 %"),
-    "total_ok": ("Total", "total estimate within 20 %"),
-    "reliability_ok": ("Reliability", "reliability above 80 %"),
-    "profile_ok": ("RCI profile", "reference profile healthy"),
-    "output_ok": ("Output sent", "prediction delivered"),
+#: :data:`busenergy.engine.checks.CHECKS`): label, what a pass means, what a failure means
+#: (shown under a red light: "FAILED: samples complete" would read as the opposite).
+CHECK_TEXT: dict[str, tuple[str, str, str]] = {
+    "can_ok": ("CAN data", "samples complete, about 10 Hz", "samples missing or late"),
+    "preprocess_ok": ("Pre-processing", "no GPS or power repair needed", "GPS or power repaired"),
+    "estimation_active": ("Estimating", "a trip is being estimated", "no trip being estimated"),
+    "drive_ok": ("Drive-train", "drive estimate within 20 %", "drive estimate off by > 20 %"),
+    "aux_ok": ("Auxiliaries", "auxiliary estimate within 20 %", "aux estimate off by > 20 %"),
+    "total_ok": ("Total", "total estimate within 20 %", "total estimate off by > 20 %"),
+    "reliability_ok": ("Reliability", "reliability above 80 %", "reliability 80 % or less"),
+    "profile_ok": ("RCI profile", "reference profile healthy", "reference profile unhealthy"),
+    "output_ok": ("Output sent", "prediction delivered", "prediction not delivered"),
 }
 
 #: Most points a profile array is binned to for the page [1].
@@ -408,10 +410,16 @@ def make_router(service: FleetService) -> APIRouter:
 
     @router.get("/api/checks")
     async def checks() -> Response:
-        """The system checks, in bit order: name, bit, label and what a pass means."""
+        """The system checks, in bit order: name, bit, label, what a pass / a failure means."""
         return _json(
             [
-                {"name": n, "bit": b, "label": CHECK_TEXT[n][0], "meaning": CHECK_TEXT[n][1]}
+                {
+                    "name": n,
+                    "bit": b,
+                    "label": CHECK_TEXT[n][0],
+                    "meaning": CHECK_TEXT[n][1],
+                    "failure": CHECK_TEXT[n][2],
+                }
                 for n, b in CHECKS.items()
             ]
         )

@@ -6,23 +6,39 @@ import { makeMap, drawGeoJSON, busIcon } from "./map.js";
 import { h, kwh, km, pct, signedPct, ago, isNum, dash } from "./format.js";
 
 const SPEED_WINDOW_S = 300;
+// A prediction of the same trip this much closer to the start than the last one drawn,
+// and newer, means the trip was re-anchored (the engine restarted it at the terminal):
+// the chart starts again [m].
+const REANCHOR_M = 20;
+// Joining a trip farther than this from its start, the view fetches the trip's history
+// (/api/vehicles/{id}/trace) to draw the chart from 0 km [m].
+const HISTORY_AFTER_M = 30;
 
 export function driverView(main, vehicleId) {
   document.body.dataset.theme = "dark";
   const st = {
-    vehicle: null, pred: null, checks: [], trip: null, length: null,
-    series: { d: [], proj: [], norm: [], meas: [], est: [], lo: [], hi: [] },
+    vehicle: null, pred: null, checks: [], trip: null, length: null, routeLength: null,
+    series: { t: [], d: [], proj: [], norm: [], meas: [], est: [], lo: [], hi: [] },
+    history: null, // trip whose trace was merged into the chart
     speed: { t: [], v: [] }, lastSpeedT: null, routeDrawn: null, ended: null,
   };
 
-  const el = (id) => main.querySelector(`#${id}`);
+  // The view's own root: a view that was left must not touch the next one's page, so
+  // everything below looks up elements in `root` (not in the shared `main`), and every
+  // asynchronous step checks `alive` (see the returned cleanup).
+  let alive = true;
+  const aborter = new AbortController();
+  const signal = aborter.signal;
+  const get = (path) => getJSON(path, { signal });
+  let root = null;
+  const el = (id) => root.querySelector(`#${id}`);
   const big = (id, label, unit, sub) => h("div", { class: "figure", id },
     h("div", { class: "figure-label" }, label),
     h("div", { class: "figure-value" }, h("span", { class: "v", "data-field": id }, dash), h("span", { class: "unit" }, unit)),
     sub);
   const lights = h("ul", { class: "lights", id: "check-lights", "aria-label": "System checks", tabindex: "0" });
 
-  main.append(h("div", { class: "driver", "data-vehicle": vehicleId },
+  root = h("div", { class: "driver", "data-vehicle": vehicleId },
     h("section", { class: "d-head", "aria-label": "Bus and trip" },
       h("div", { class: "ident" },
         h("h1", {}, h("span", { class: "label" }, "Route "), h("span", { id: "d-route" }, dash),
@@ -56,12 +72,13 @@ export function driverView(main, vehicleId) {
       h("h2", { id: "speed-h" }, "Speed (last 5 min)"),
       h("div", { class: "chart-host", id: "speed-chart", role: "img", "aria-label": "Speed trace" })),
     h("section", { class: "d-checks panel-dark", "aria-labelledby": "checks-h" },
-      h("h2", { id: "checks-h" }, "System checks"), lights)));
+      h("h2", { id: "checks-h" }, "System checks"), lights));
+  main.append(root);
 
   // --- charts
   const energy = makeChart(el("energy-chart"), {
     dark: true, xLabel: "distance [km]", yLabel: "energy [kWh]", yMin: 0,
-    xRange: (min, max) => [0, Math.max(max, st.length ? st.length / 1000 : max, 0.1)],
+    xRange: (min, max) => [0, Math.max(max, tripLength() ? tripLength() / 1000 : max, 0.1)],
     series: [
       line("low", "rgba(96,165,250,0.0)", { width: 0 }),
       line("high", "rgba(96,165,250,0.0)", { width: 0 }),
@@ -85,10 +102,13 @@ export function driverView(main, vehicleId) {
     const s = st.series;
     const x = s.d.map((d) => d / 1000);
     energy.set([x, s.lo, s.hi, s.proj, s.norm, s.meas, s.est]);
-    el("energy-chart").dataset.points = String(x.length);
-    el("energy-chart").dataset.trip = st.trip || "";
+    const host = el("energy-chart");
+    host.dataset.points = String(x.length);
+    host.dataset.trip = st.trip || "";
+    host.dataset.from = s.d.length ? String(s.d[0]) : ""; // [m], for the tests
+    host.dataset.to = s.d.length ? String(s.d[s.d.length - 1]) : "";
     const band = s.lo.some(isNum);
-    const li = main.querySelector(".d-chart .legend li:last-child");
+    const li = root.querySelector(".d-chart .legend li:last-child");
     if (li) li.hidden = !band;
   }
   function drawSpeed() {
@@ -99,29 +119,88 @@ export function driverView(main, vehicleId) {
     el("speed-chart").dataset.points = String(st.speed.t.length);
   }
 
+  function clearSeries() {
+    for (const k of Object.keys(st.series)) st.series[k] = [];
+  }
+
   function resetTrip(trip) {
     st.trip = trip;
-    for (const k of Object.keys(st.series)) st.series[k] = [];
+    clearSeries();
+    st.history = null;
+    st.length = null;
     st.ended = null;
   }
 
+  const lastOf = (a) => (a.length ? a[a.length - 1] : null);
+
+  // Add one prediction to the chart. Predictions come from three places (the trace, the
+  // stream, the poll), so late and repeated ones are dropped by their sample time; a newer
+  // one of another trip starts that trip's chart (an older one is a late event of a trip
+  // already left and is ignored). Returns whether it was added.
   function addPoint(p) {
-    if (p.trip !== st.trip) resetTrip(p.trip);
+    if (!isNum(p.distance) || !isNum(p.time)) return false;
     const s = st.series;
-    const n = s.d.length;
-    if (n && p.distance < s.d[n - 1]) return; // older than what is drawn
-    s.d.push(p.distance); s.proj.push(p.projected_kwh); s.norm.push(p.normative_kwh);
+    const lastT = lastOf(s.t);
+    if (p.trip !== st.trip) {
+      if (st.trip && lastT !== null && p.time <= lastT) return false;
+      resetTrip(p.trip);
+    } else if (lastT !== null) {
+      if (p.time <= lastT) return false;
+      if (p.distance < lastOf(s.d) - REANCHOR_M) clearSeries(); // re-anchored
+      else if (p.distance < lastOf(s.d)) return false;
+    }
+    s.t.push(p.time); s.d.push(p.distance); s.proj.push(p.projected_kwh); s.norm.push(p.normative_kwh);
     s.meas.push(p.measured_kwh); s.est.push(p.estimated_kwh);
     s.lo.push(isNum(p.projected_low_kwh) ? p.projected_low_kwh : null);
     s.hi.push(isNum(p.projected_high_kwh) ? p.projected_high_kwh : null);
     if (isNum(p.progress) && p.progress > 0.02) st.length = p.distance / p.progress;
+    return true;
+  }
+
+  // The route's length: from the trip's progress once it is 2 % along, before that from
+  // the route's stored profile (so "to go" and the chart's x axis are right from 0 km).
+  function tripLength() { return st.length || st.routeLength; }
+
+  // The running trip's history from the recorder, merged under what is already drawn:
+  // its points older than the first drawn one come first. Fetched when the view joins a
+  // trip away from its start (opened mid-trip); retried on the next poll if it fails.
+  let historyBusy = false;
+  let historyFailedAt = -Infinity;
+  async function loadHistory() {
+    const trip = st.trip;
+    if (historyBusy || !trip || st.history === trip || Date.now() - historyFailedAt < 2000) return;
+    historyBusy = true;
+    try {
+      const tr = await get(`/api/vehicles/${encodeURIComponent(vehicleId)}/trace`);
+      if (!alive || st.trip !== trip) return;
+      st.history = trip; // asked: what the recorder has of this trip (maybe nothing) is in
+      if (!tr.trace || tr.trace.trip !== trip) return;
+      const kept = { ...st.series }; // the arrays drawn so far (clearSeries makes new ones)
+      clearSeries();
+      const d = tr.trace.data;
+      const firstLive = kept.t.length ? kept.t[0] : Infinity;
+      for (let i = 0; i < d.distance.length && d.time[i] < firstLive; i++) {
+        addPoint(Object.fromEntries(tr.trace.columns.map((c) => [c, d[c][i]]).concat([["trip", trip]])));
+      }
+      for (let i = 0; i < kept.t.length; i++) {
+        addPoint({
+          trip, time: kept.t[i], distance: kept.d[i], projected_kwh: kept.proj[i], normative_kwh: kept.norm[i],
+          measured_kwh: kept.meas[i], estimated_kwh: kept.est[i], projected_low_kwh: kept.lo[i], projected_high_kwh: kept.hi[i],
+        });
+      }
+      dirtyChart = true;
+    } catch (err) {
+      if (!(err && err.name === "AbortError")) historyFailedAt = Date.now(); // tried again soon
+    } finally {
+      historyBusy = false;
+    }
   }
 
   function setText(field, text) {
-    for (const n of main.querySelectorAll(`[data-field="${field}"]`)) n.textContent = text;
+    for (const n of root.querySelectorAll(`[data-field="${field}"]`)) n.textContent = text;
   }
   function setRaw(field, v) {
-    for (const n of main.querySelectorAll(`[data-field="${field}"]`)) n.dataset.value = isNum(v) ? String(v) : "";
+    for (const n of root.querySelectorAll(`[data-field="${field}"]`)) n.dataset.value = isNum(v) ? String(v) : "";
   }
 
   function renderLights(p, onTrip, stale) {
@@ -133,8 +212,10 @@ export function driverView(main, vehicleId) {
       return h("li", { class: "light", "data-check": c.name, "data-state": state },
         h("span", { class: "lamp", "aria-hidden": "true" }),
         h("span", { class: "light-text" },
-          h("span", { class: "light-label" }, c.label, h("span", { class: "sr-only" }, `: ${word}`)),
-          h("span", { class: "light-meaning" }, state === "fail" ? `FAILED: ${c.meaning}` : c.meaning)));
+          h("span", { class: "light-label" }, c.label, h("span", { class: "sr-only" }, `: ${word}`),
+            state === "fail" ? h("span", { class: "light-badge", "aria-hidden": "true" }, "FAILED") : null),
+          h("span", { class: "light-meaning", title: state === "fail" ? `should be: ${c.meaning}` : c.meaning },
+            state === "fail" ? (c.failure || `not: ${c.meaning}`) : c.meaning)));
     }));
   }
 
@@ -161,7 +242,7 @@ export function driverView(main, vehicleId) {
     setRaw("estimated", val("estimated_kwh"));
     setText("done", km(val("distance")));
     setRaw("done", val("distance"));
-    const toGo = onTrip && st.length ? Math.max(0, st.length - p.distance) : null;
+    const toGo = onTrip && tripLength() ? Math.max(0, tripLength() - p.distance) : null;
     setText("to-go", km(toGo));
     setRaw("to-go", toGo);
     setText("deviation", signedPct(val("deviation_pct")));
@@ -173,7 +254,7 @@ export function driverView(main, vehicleId) {
     setRaw("soc", v.soc);
     setText("speed", isNum(v.speed) ? (v.speed * 3.6).toFixed(0) : dash);
     setRaw("speed", v.speed);
-    main.querySelector(".driver").dataset.stale = stale ? "true" : "false";
+    root.dataset.stale = stale ? "true" : "false";
     renderLights(p, onTrip, stale);
     // marker
     if (isNum(v.lat) && isNum(v.lon)) {
@@ -190,19 +271,30 @@ export function driverView(main, vehicleId) {
   async function drawRoute(routeId) {
     if (!routeId || st.routeDrawn === routeId) return;
     st.routeDrawn = routeId;
+    st.routeLength = null;
     try {
-      const fc = await getJSON(`/api/routes/${encodeURIComponent(routeId)}/geometry`);
+      const [fc, routes] = await Promise.all([
+        get(`/api/routes/${encodeURIComponent(routeId)}/geometry`),
+        get("/api/routes"),
+      ]);
+      if (!alive || st.routeDrawn !== routeId) return;
       if (st.routeLayer) st.routeLayer.remove();
       st.routeLayer = drawGeoJSON(map, fc);
-    } catch { st.routeDrawn = null; }
+      const r = routes.find((x) => x.route_id === routeId);
+      const prof = r && r.profiles ? (r.profiles.updated || r.profiles.base || r.profiles.prior) : null;
+      if (prof && isNum(prof.length_m) && prof.length_m > 0) { st.routeLength = prof.length_m; dirtyChart = true; }
+    } catch (err) { if (!(err && err.name === "AbortError")) st.routeDrawn = null; }
   }
 
+  // A prediction of this bus (from the stream or the poll): the newest is shown.
   function takePrediction(p) {
+    if (!alive || p.vehicle_id !== vehicleId) return;
     if (st.pred && p.trip === st.pred.trip && p.time < st.pred.time) return;
+    if (st.pred && p.trip !== st.pred.trip && p.time < st.pred.time) return; // a late one of a trip left
     st.pred = p;
     if (st.vehicle) { st.vehicle.state = "on_trip"; st.vehicle.route_id = p.route_id; }
-    addPoint(p);
-    dirtyChart = true;
+    if (addPoint(p)) dirtyChart = true;
+    if (st.history !== st.trip && st.series.d.length && st.series.d[0] > HISTORY_AFTER_M) loadHistory();
   }
 
   let dirtyChart = false;
@@ -210,26 +302,31 @@ export function driverView(main, vehicleId) {
   let stream = null;
   (async () => {
     try { st.checks = await loadChecks(); } catch { /* retried by the poll */ }
+    if (!alive) return; // left before it started: start nothing
     try {
-      const tr = await getJSON(`/api/vehicles/${encodeURIComponent(vehicleId)}/trace`);
+      const tr = await get(`/api/vehicles/${encodeURIComponent(vehicleId)}/trace`);
+      if (!alive) return;
       if (tr.trace) {
         resetTrip(tr.trace.trip);
         const d = tr.trace.data;
         for (let i = 0; i < d.distance.length; i++) {
           addPoint(Object.fromEntries(tr.trace.columns.map((c) => [c, d[c][i]]).concat([["trip", tr.trace.trip]])));
         }
+        st.history = tr.trace.trip;
         dirtyChart = true;
       }
       for (const [t, , , v] of tr.recent || []) if (isNum(t) && isNum(v)) { st.speed.t.push(t); st.speed.v.push(v); st.lastSpeedT = t; }
     } catch (err) {
+      if (!alive) return;
       if (err.status === 404) {
-        main.querySelector(".driver").prepend(h("p", { class: "notice", role: "alert" }, `No data from bus ${vehicleId} yet: ${err.message}. The view fills in when it reports.`));
-      }
+        root.prepend(h("p", { class: "notice", role: "alert" }, `No data from bus ${vehicleId} yet: ${err.message}. The view fills in when it reports.`));
+      } /* otherwise the history is fetched again when the first prediction comes */
     }
     stops.push(poll(async () => {
       let v;
-      try { v = await getJSON(`/api/vehicles/${encodeURIComponent(vehicleId)}`); } catch (err) { if (err.status === 404) return; throw err; }
-      const notice = main.querySelector(".notice"); if (notice) notice.remove();
+      try { v = await get(`/api/vehicles/${encodeURIComponent(vehicleId)}`); } catch (err) { if (err.status === 404) return; throw err; }
+      if (!alive) return;
+      const notice = root.querySelector(".notice"); if (notice) notice.remove();
       st.vehicle = v;
       if (v.state === "on_trip" && isNum(v.time) && (!st.pred || st.pred.trip !== v.trip || v.time >= st.pred.time)) {
         takePrediction(Object.fromEntries(Object.entries(v)));
@@ -244,12 +341,17 @@ export function driverView(main, vehicleId) {
     }, 1000));
     stream = new LiveStream({ vehicle_id: vehicleId, interval: 0.2 }, {
       prediction: (p) => { takePrediction(p); },
-      trip: (t) => { st.ended = t; st.pred = null; if (st.vehicle) st.vehicle.state = "idle"; render(); },
+      trip: (t) => {
+        if (!alive || t.vehicle_id !== vehicleId) return;
+        st.ended = t; st.pred = null; if (st.vehicle) st.vehicle.state = "idle"; render();
+      },
     });
   })();
   const timer = setInterval(() => { if (dirtyChart) { dirtyChart = false; drawChart(); render(); } }, 250);
 
   return () => {
+    alive = false;
+    aborter.abort();
     delete document.body.dataset.theme;
     clearInterval(timer);
     for (const s of stops) s();

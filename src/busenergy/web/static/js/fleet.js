@@ -2,7 +2,7 @@
 // on top, and a map of the fleet.
 import { getJSON, LiveStream, poll } from "./api.js";
 import { loadChecks, failed } from "./checks.js";
-import { makeMap, drawGeoJSON, busIcon } from "./map.js";
+import { makeMap, drawGeoJSON, busIcon, labelRows } from "./map.js";
 import { h, kwh, pct, signedPct, ago, isNum, dash } from "./format.js";
 
 const COLUMNS = [
@@ -159,9 +159,9 @@ export function fleetView(main) {
       h("td", { class: `num ${relCls}` }, on ? pct(rel) : dash),
       h("td", { class: "num" }, pct(v.soc)),
       h("td", {}, v.stale ? h("span", { class: "pill pill-stale" }, "stale") : null, " ",
-        h("span", { class: "small" }, ago(v.last_seen))),
+        h("span", { class: "small nowrap" }, ago(v.last_seen))),
       h("td", { class: "checks-cell" }, v._failed.length
-        ? v._failed.map((c) => h("span", { class: "chip chip-fail", title: c.meaning }, c.label))
+        ? v._failed.map((c) => h("span", { class: "chip chip-fail", title: c.failure || c.meaning }, c.label))
         : on ? h("span", { class: "small ok-text" }, "all OK") : dash));
   }
 
@@ -198,10 +198,11 @@ export function fleetView(main) {
   let fitted = false;
   function drawMarkers() {
     const pts = [];
-    for (const v of state.vehicles.values()) {
-      if (!isNum(v.lat) || !isNum(v.lon)) continue;
+    const located = [...state.vehicles.values()].filter((v) => isNum(v.lat) && isNum(v.lon));
+    const rows = labelRows(map, located.map((v) => ({ key: v.vehicle_id, lat: v.lat, lon: v.lon, label: v.vehicle_id })));
+    for (const v of located) {
       const st = v.stale ? "stale" : v._failed.length ? "fail" : v.state === "on_trip" ? "on" : "idle";
-      const icon = busIcon(v.vehicle_id, st, v.heading);
+      const icon = busIcon(v.vehicle_id, st, v.heading, rows.get(v.vehicle_id) || 0);
       let m = markers.get(v.vehicle_id);
       if (!m) {
         m = L.marker([v.lat, v.lon], { icon, keyboard: false, title: v.vehicle_id }).addTo(map);
@@ -221,19 +222,28 @@ export function fleetView(main) {
   let zoneBounds = null;
 
   const stops = [];
+  // Set up after the checks came; a view left before that starts nothing (no poll, no
+  // stream, no drawing on its removed map).
+  let alive = true;
+  const aborter = new AbortController();
+  const get = (path) => getJSON(path, { signal: aborter.signal });
   (async () => {
     try { state.checks = await loadChecks(); } catch { /* the poll shows the connection state */ }
+    if (!alive) return;
     stops.push(poll(async () => {
-      const list = await getJSON("/api/vehicles");
+      const list = await get("/api/vehicles");
+      if (!alive) return;
       for (const v of list) merge(v);
       dirty = true;
     }, 2000));
     stream = new LiveStream({ kind: "prediction,trip", interval: 1 }, { prediction: onPrediction, trip: () => { dirty = true; } });
-    try { state.routes = await getJSON("/api/routes"); } catch { state.routes = []; }
+    try { state.routes = await get("/api/routes"); } catch { state.routes = []; }
+    if (!alive) return;
     for (const r of state.routes) routeSel.append(h("option", { value: r.route_id }, r.route_id));
     const layers = await Promise.all(state.routes.map((r) =>
-      getJSON(`/api/routes/${encodeURIComponent(r.route_id)}/geometry`)
-        .then((fc) => drawGeoJSON(map, fc, { fit: false })).catch(() => null)));
+      get(`/api/routes/${encodeURIComponent(r.route_id)}/geometry`)
+        .then((fc) => (alive ? drawGeoJSON(map, fc, { fit: false }) : null)).catch(() => null)));
+    if (!alive) return;
     const b = L.latLngBounds([]);
     for (const l of layers) if (l && l.getBounds().isValid()) b.extend(l.getBounds());
     if (b.isValid()) { zoneBounds = b; map.fitBounds(b, { padding: [30, 30], maxZoom: 16 }); }
@@ -243,6 +253,8 @@ export function fleetView(main) {
   const agoTimer = setInterval(() => { dirty = true; }, 5000);
 
   return () => {
+    alive = false;
+    aborter.abort();
     clearInterval(timer); clearInterval(agoTimer);
     for (const s of stops) s();
     if (stream) stream.close();

@@ -18,10 +18,33 @@ export function makeMap(host, { dark = false } = {}) {
   map.setView([51.44, 5.47], 13);
   const ro = new ResizeObserver(() => map.invalidateSize());
   ro.observe(host);
-  return { map, destroy() { ro.disconnect(); map.remove(); } };
+  return { map, destroy() { ro.disconnect(); map.removed = true; map.remove(); } };
 }
 
+// Label rows for markers [{ key, lat, lon, label }]: a label goes to the first row (0: beside
+// the pin, 1: above, 2: below, 3: higher) where it overlaps no other label (nor, beside the
+// pin, another pin).
+export function labelRows(map, items) {
+  const rows = [];
+  const out = new Map();
+  const placed = items.map((it) => {
+    const p = map.latLngToContainerPoint([it.lat, it.lon]);
+    return { key: it.key, x0: p.x + 15, x1: p.x + 15 + 8 * String(it.label).length + 12, y: p.y };
+  }).sort((a, b) => a.x0 - b.x0);
+  const pinHides = (it) => placed.some((o) => o !== it && Math.abs(o.y - it.y) < 22 && o.x0 - 15 + 13 > it.x0 && o.x0 - 15 - 13 < it.x1);
+  for (const it of placed) {
+    let r = pinHides(it) ? 1 : 0; // beside the pin only when no other pin covers the label
+    while (r < 3 && rows[r] && rows[r].some((o) => o.x1 > it.x0 && Math.abs(o.y - it.y) < 22)) r += 1;
+    (rows[r] = rows[r] || []).push(it);
+    out.set(it.key, r);
+  }
+  return out;
+}
+
+// Draw a FeatureCollection (nothing on a map already removed: its view was left while
+// the GeoJSON was on its way).
 export function drawGeoJSON(map, fc, { fit = true } = {}) {
+  if (map.removed) return null;
   const layer = L.geoJSON(fc, {
     style: (f) => STYLES[f.properties.kind] || STYLES.route,
     pointToLayer: (f, latlng) => L.circleMarker(latlng, {
@@ -35,9 +58,10 @@ export function drawGeoJSON(map, fc, { fit = true } = {}) {
   return layer;
 }
 
-// A bus marker: a heading arrow with the bus id, coloured by state.
-export function busIcon(label, state, heading) {
+// A bus marker: a heading arrow with the bus id, coloured by state; `row` moves the id
+// label up or down (see labelRows) so that buses close together keep readable labels.
+export function busIcon(label, state, heading, row = 0) {
   const rot = Number.isFinite(heading) ? heading : 0;
-  const html = `<div class="bus-pin bus-${state}"><svg viewBox="0 0 24 24" width="26" height="26" style="transform:rotate(${rot}deg)" aria-hidden="true"><circle cx="12" cy="12" r="10"/><path d="M12 4l5 12-5-3-5 3z"/></svg><span>${label}</span></div>`;
+  const html = `<div class="bus-pin bus-${state} row-${row}"><svg viewBox="0 0 24 24" width="26" height="26" style="transform:rotate(${rot}deg)" aria-hidden="true"><circle cx="12" cy="12" r="10"/><path d="M12 4l5 12-5-3-5 3z"/></svg><span>${label}</span></div>`;
   return L.divIcon({ html, className: "bus-icon", iconSize: [26, 26], iconAnchor: [13, 13] });
 }

@@ -67,8 +67,10 @@ export function routeView(main, routeId) {
     return [xs, at(bx, by), at(ux, uy)];
   }
 
+  let alive = true; // false once the view is left: late answers are dropped
   async function load() {
     const r = await getJSON(`/api/routes/${encodeURIComponent(routeId)}?points=240`);
+    if (!alive) return;
     main.querySelector("#route-name").textContent = r.name;
     const b = r.profiles.base, u = r.profiles.updated;
     const length = b ? b.length_m : u ? u.length_m : null;
@@ -102,6 +104,7 @@ export function routeView(main, routeId) {
   }
   async function loadMap() {
     const fc = await getJSON(`/api/routes/${encodeURIComponent(routeId)}/geometry`);
+    if (!alive) return;
     if (st.layer) st.layer.remove();
     st.layer = drawGeoJSON(map, fc, { fit: !st.layer });
     geoNote.textContent = fc.properties.source === "builtin"
@@ -115,5 +118,5 @@ export function routeView(main, routeId) {
   const stream = new LiveStream({ kind: "trip", route_id: routeId, snapshot: false }, {
     trip: () => { load().catch(() => {}); loadMap().catch(() => {}); },
   });
-  return () => { stream.close(); for (const c of charts) c.destroy(); destroyMap(); };
+  return () => { alive = false; stream.close(); for (const c of charts) c.destroy(); destroyMap(); };
 }

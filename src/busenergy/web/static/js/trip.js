@@ -22,13 +22,16 @@ export function tripView(main, tripId) {
 
   const { map, destroy: destroyMap } = makeMap(mapHost);
   let chart = null;
+  let alive = true; // false once the view is left: a late answer draws nothing
 
   (async () => {
     let r;
     try { r = await getJSON(`/api/trips/${encodeURIComponent(tripId)}/replay`); } catch (e) {
+      if (!alive) return;
       head.append(h("p", { class: "notice", role: "alert" }, `Cannot load trip ${tripId}: ${e.message}`));
       return;
     }
+    if (!alive) return;
     setConnection("live");
     const s = r.summary || (r.trace && r.trace.summary) || {};
     main.querySelector("#trip-sub").replaceChildren(
@@ -37,7 +40,8 @@ export function tripView(main, tripId) {
     const err = (x) => (isNum(x) && isNum(s.measured_kwh) && s.measured_kwh ? signedPct((x - s.measured_kwh) / s.measured_kwh * 100) : dash);
     const tiles = [
       ["Status", s.status || (r.summary ? dash : "running")],
-      ["Start", clock(s.start_time)],
+      ["Start", isNum(s.start_time) ? h("span", { class: "nowrap" }, clock(s.start_time).slice(11, 19),
+        h("span", { class: "muted tile-sub" }, `${clock(s.start_time).slice(0, 10)} UTC`)) : dash],
       ["Duration", isNum(s.end_time) && isNum(s.start_time) ? duration(s.end_time - s.start_time) : dash],
       ["Distance", `${km(s.distance_m)} km`],
       ["Measured", `${kwh(s.measured_kwh)} kWh`],
@@ -92,5 +96,5 @@ export function tripView(main, tripId) {
       try { drawGeoJSON(map, await getJSON(`/api/routes/${encodeURIComponent(r.route_id)}/geometry`)); } catch { /* none */ }
     }
   })();
-  return () => { if (chart) chart.destroy(); destroyMap(); };
+  return () => { alive = false; if (chart) chart.destroy(); destroyMap(); };
 }
