@@ -65,7 +65,8 @@ bench: install
 # the live service under load: a simulated fleet published at 10 Hz per bus, per transport
 bench-live: install
 	bash scripts/services.sh
-	$(BIN)/python benchmarks/bench_live.py
+	$(BIN)/python benchmarks/bench_live.py --buses 2000 --transports nats
+	$(BIN)/python benchmarks/bench_live.py --buses 300 --transports mqtt,http
 
 # the live system on one machine: service + a published demo fleet (URL printed)
 live: install

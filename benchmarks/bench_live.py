@@ -6,7 +6,7 @@ Run: ``make bench-live`` (or ``python benchmarks/bench_live.py [--buses N] [--se
 For each transport it starts its own broker (``nats-server``, ``mosquitto``) on a free
 port and a fresh ``busenergy serve`` process, then:
 
-1. **warm-up at full speed**: every bus's data from 30 s before a departure to 30 s into
+1. **warm-up at full speed**: every bus's data from 10 s before a departure to 10 s into
    the trip, sent as fast as the service acknowledges (bounded in-flight window): the
    sustained samples/s, per wall second and per second of the service's CPU time
    (``psutil``), i.e. per service core;
@@ -47,8 +47,10 @@ import pandas as pd
 import psutil
 
 BIN = Path(sys.executable).parent
-WARM_BEFORE_S = 30.0
-WARM_AFTER_S = 30.0
+#: The warm-up covers each bus's data from this long before a departure to this long after
+#: it (sent at full speed), so every bus is on a trip when the real-time phase starts [s].
+WARM_BEFORE_S = 10.0
+WARM_AFTER_S = 10.0
 
 
 def free_port() -> int:

@@ -5,7 +5,7 @@ A set bit means the check passed at that sample. ``check_names(mask)`` lists the
 
 from __future__ import annotations
 
-CAN_OK = 1 << 0  # values present and not NaN at about 10 Hz
+CAN_OK = 1 << 0  # power values present, interval within 0.5-2x the feed's own typical one
 PREPROCESS_OK = 1 << 1  # the sample needed no repair (no held GPS, no missing power)
 ESTIMATION_ACTIVE = 1 << 2  # a trip is being estimated
 DRIVE_OK = 1 << 3  # drive-train estimate within the error limit (after the first loops)

@@ -74,7 +74,7 @@ STATIC_DIR: Path = Path(str(resources.files("busenergy.web") / "static"))
 #: :data:`busenergy.engine.checks.CHECKS`): label, what a pass means, what a failure means
 #: (shown under a red light: "FAILED: samples complete" would read as the opposite).
 CHECK_TEXT: dict[str, tuple[str, str, str]] = {
-    "can_ok": ("CAN data", "samples complete, about 10 Hz", "samples missing or late"),
+    "can_ok": ("CAN data", "samples complete, at the feed's own rate", "samples missing or late"),
     "preprocess_ok": ("Pre-processing", "no GPS or power repair needed", "GPS or power repaired"),
     "estimation_active": ("Estimating", "a trip is being estimated", "no trip being estimated"),
     "drive_ok": ("Drive-train", "drive estimate within 20 %", "drive estimate off by > 20 %"),
