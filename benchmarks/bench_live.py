@@ -11,10 +11,11 @@ port and a fresh ``busenergy serve`` process, then:
    sustained samples/s, per wall second and per second of the service's CPU time
    (``psutil``), i.e. per service core;
 2. **real time**: every bus then sends one batch of ten samples per second (10 Hz) for
-   ``--seconds``, all buses on a trip; a subscriber on the transport's prediction output
-   (NATS ``busenergy.predictions.>``, MQTT ``busenergy/predictions/+``, the SSE stream
-   for HTTP) measures the end-to-end latency from a batch's send to its prediction's
-   arrival (p50, p99), and the service's CPU share at that load;
+   ``--seconds``, all buses on a trip (payloads encoded beforehand); a subscriber on the
+   transport's prediction output for ``--latency-buses`` of them (NATS
+   ``busenergy.predictions.<bus>``, MQTT ``busenergy/predictions/<bus>``, the SSE stream
+   filtered by vehicle for HTTP) measures the end-to-end latency from a batch's send to
+   its prediction's arrival (p50, p99), and the service's CPU share at that load;
 3. memory per vehicle: the service's resident memory after the warm-up minus before the
    first batch, over the number of buses.
 
@@ -208,7 +209,10 @@ class Latency:
         )
 
 
-async def subscribe(transport: str, url: str, lat: Latency, stop: asyncio.Event) -> None:
+async def subscribe(
+    transport: str, url: str, lat: Latency, stop: asyncio.Event, vids: list[str]
+) -> None:
+    """Receive the predictions of the sampled buses ``vids`` (one subscription each)."""
     from busenergy.wire import decode_prediction_batch
 
     if transport == "nats":
@@ -223,7 +227,8 @@ async def subscribe(transport: str, url: str, lat: Latency, stop: asyncio.Event)
                 p = preds[-1]
                 lat.on_prediction(p.vehicle_id, p.time, wall)
 
-        await nc.subscribe("busenergy.predictions.>", cb=on_msg)
+        for vid in vids:
+            await nc.subscribe(f"busenergy.predictions.{vid}", cb=on_msg)
         await stop.wait()
         await nc.drain()
     elif transport == "mqtt":
@@ -231,7 +236,8 @@ async def subscribe(transport: str, url: str, lat: Latency, stop: asyncio.Event)
 
         host, port = url.removeprefix("mqtt://").split(":")
         async with aiomqtt.Client(host, int(port), identifier=f"bench-{os.getpid()}") as client:
-            await client.subscribe("busenergy/predictions/+", qos=0)
+            for vid in vids:
+                await client.subscribe(f"busenergy/predictions/{vid}", qos=0)
             async for message in _until(client.messages, stop):
                 wall = time.time()
                 preds, _ = decode_prediction_batch(bytes(message.payload))  # type: ignore[arg-type]
@@ -244,7 +250,9 @@ async def subscribe(transport: str, url: str, lat: Latency, stop: asyncio.Event)
 
         async with (
             httpx.AsyncClient(timeout=None) as client,
-            aconnect_sse(client, "GET", f"{url}/api/stream") as source,
+            aconnect_sse(
+                client, "GET", f"{url}/api/stream", params={"vehicle_id": ",".join(vids)}
+            ) as source,
         ):
             async for sse in _until(source.aiter_sse(), stop):
                 if sse.event == "prediction":
@@ -300,29 +308,38 @@ async def send_retrying(uplink, vid: str, payload: bytes, tries: int = 50) -> No
             await asyncio.sleep(0.2)
 
 
-async def send_real_time(uplink, batches: dict[str, list], lat: Latency) -> None:
-    """One batch per bus per second, spread over the second; every bus in step."""
+async def send_real_time(
+    uplink, batches: dict[str, list], lat: Latency, sampled: set[str], tick_s: float = 0.01
+) -> None:
+    """One batch per bus per second, spread over the second; every bus in step.
+
+    Payloads are encoded beforehand, and the batches due are sent every ``tick_s``, so the
+    publisher's own cost stays small; send times are recorded for the ``sampled`` buses.
+    """
     from busenergy.wire import encode_batch
 
     vids = list(batches)
-    n_rounds = max(len(b) for b in batches.values())
-    start = time.monotonic()
-    pending: set[asyncio.Task[None]] = set()
-    for r in range(n_rounds):
+    n = len(vids)
+    schedule = []  # (due offset [s], vehicle, batch, payload), in due order
+    for r in range(max(len(b) for b in batches.values())):
         for j, vid in enumerate(vids):
             bs = batches[vid]
-            if r >= len(bs):
-                continue
-            due = start + r + j / len(vids)
-            delay = due - time.monotonic()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            b = bs[r]
-            payload = encode_batch(b)
-            lat.on_send(vid, b.samples[0].time, b.samples[-1].time, time.time())
+            if r < len(bs):
+                schedule.append((r + j / n, vid, bs[r], encode_batch(bs[r])))
+    pending: set[asyncio.Task[None]] = set()
+    start = time.monotonic()
+    i = 0
+    while i < len(schedule):
+        now = time.monotonic() - start
+        while i < len(schedule) and schedule[i][0] <= now:
+            _, vid, b, payload = schedule[i]
+            i += 1
+            if vid in sampled:
+                lat.on_send(vid, b.samples[0].time, b.samples[-1].time, time.time())
             task = asyncio.create_task(uplink.send("telemetry", vid, payload))
             pending.add(task)
             task.add_done_callback(pending.discard)
+        await asyncio.sleep(tick_s)
     await asyncio.gather(*pending)
 
 
@@ -404,11 +421,12 @@ async def run_transport(transport: str, fleet: Fleet, work: Path, args: argparse
             )
             lat = Latency()
             stop = asyncio.Event()
-            sub = asyncio.create_task(subscribe(transport, url, lat, stop))
+            sampled = sorted(fleet.buses)[:: max(1, len(fleet.buses) // args.latency_buses)]
+            sub = asyncio.create_task(subscribe(transport, url, lat, stop, sampled))
             await asyncio.sleep(1.0)
             cpu0 = sum(ps.cpu_times()[:2])
             t0 = time.perf_counter()
-            await send_real_time(uplink, live, lat)
+            await send_real_time(uplink, live, lat, set(sampled))
             wall = time.perf_counter() - t0
             cpu = sum(ps.cpu_times()[:2]) - cpu0
             await asyncio.sleep(1.0)
@@ -437,6 +455,7 @@ def main() -> None:
     ap.add_argument("--sim-buses", type=int, default=6, help="simulated buses to draw from")
     ap.add_argument("--window", type=int, default=256, help="unacknowledged batches at most")
     ap.add_argument("--transports", default="nats,mqtt,http")
+    ap.add_argument("--latency-buses", type=int, default=50, help="buses whose latency is measured")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_live_") as tmp:
         work = Path(tmp)
