@@ -238,7 +238,7 @@ def profile_show(
     with _errors():
         from busenergy.store import open_store
 
-        with open_store(store) as st:
+        with open_store(store, create=False) as st:
             infos = st.list_profiles(route)
         table = Table(title=f"profiles in {store}")
         for col in ("id", "route", "kind", "trips", "points", "created"):

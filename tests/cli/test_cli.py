@@ -266,6 +266,17 @@ def test_profile_show_lists_the_base_profiles(store: Path):
     assert "T-B" in only.stdout and "T-A" not in only.stdout
 
 
+def test_profile_show_refuses_a_store_that_does_not_exist(tmp_path: Path):
+    """Issue 7 (5): ``profile show --store typo.sqlite`` created an empty store."""
+    typo = tmp_path / "typo.sqlite"
+    result = run("profile", "show", "--store", typo)
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(typo) in lines[0] and "does not exist" in lines[0]
+    assert "profile build" in lines[0], "says how to create a store"
+    assert not typo.exists()
+
+
 # --------------------------------------------------------------------------- replay
 
 

@@ -226,3 +226,40 @@ def test_bus_leaving_its_route_is_abandoned(day):
     ab = result.trips[result.trips.status == "abandoned"].iloc[0]
     assert "left_route" in ab["flags"]
     assert len(long_tail) > 0
+
+
+def test_profile_and_output_checks_mean_what_they_say(day):
+    """Issue 7 (5): PROFILE_OK and OUTPUT_OK were set on every prediction unconditionally.
+
+    PROFILE_OK: the trip's profile is healthy and none of its route was passed over (here
+    a corrupt updated profile, so the trips fall back to the base one); OUTPUT_OK: the
+    prediction was produced and its values are finite.
+    """
+    from dataclasses import replace
+
+    from busenergy.engine.checks import OUTPUT_OK, PROFILE_OK
+
+    routes = route_set()
+    store = MemoryStore()
+    build_profile(table(day), routes, "T-A", store)
+    build_profile(table(day), routes, "T-B", store)
+    good = replay(table(day), routes, store, EngineSettings(learning=False)).predictions
+    assert len(good) > 0
+    assert (good["checks"] & PROFILE_OK).all() and (good["checks"] & OUTPUT_OK).all()
+    base = store.load_profile("T-A", "base")
+    assert base is not None
+    rci = base.rci_m_s2.copy()
+    rci[3] = np.nan
+    store.save_profile(replace(base, kind="updated", rci_m_s2=rci))  # unhealthy
+    # learning on (it looks at updated profiles): T-A's first two trips fall back to the
+    # base profile, then their average replaces the corrupt updated one
+    fallback = replay(table(day), routes, store, EngineSettings())
+    trips = fallback.trips.set_index("trip")
+    pred = fallback.predictions
+    first_a = trips.index[trips["route_id"] == "T-A"][:2]
+    assert list(trips.loc[first_a, "profile"]) == ["base", "base"]
+    fell_back = pred["trip"].isin(first_a)
+    assert fell_back.any()
+    assert not (pred.loc[fell_back, "checks"] & PROFILE_OK).any()
+    assert (pred.loc[~fell_back, "checks"] & PROFILE_OK).all()
+    assert (pred["checks"] & OUTPUT_OK).all()

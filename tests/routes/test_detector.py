@@ -172,3 +172,13 @@ def test_routes_file_errors_name_the_problem():
         rs.get("40")
     assert rs.matching("401") == (ROUTE,)
     assert rs.matching("40") == ()
+
+
+def test_routes_file_without_unladen_mass_is_refused():
+    """Issue 7 (5): a route without ``unladen_mass_kg`` silently took 19,000 kg."""
+    zone = {"lat": 51.0, "lon": 5.0, "heading": 90}
+    table = {"id": "12-X", "start": zone, "stop": {**zone, "lon": 5.1}}
+    with pytest.raises(RoutesError, match=r"\(12-X\): missing key 'unladen_mass_kg'"):
+        parse_routes({"routes": [table]})
+    route = parse_routes({"routes": [{**table, "unladen_mass_kg": 13000}]}).get("12-X")
+    assert route.unladen_mass_kg == 13000.0

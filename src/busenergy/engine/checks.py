@@ -12,8 +12,12 @@ DRIVE_OK = 1 << 3  # drive-train estimate within the error limit (after the firs
 AUX_OK = 1 << 4  # auxiliary estimate within the error limit
 TOTAL_OK = 1 << 5  # total estimate within the error limit
 RELIABILITY_OK = 1 << 6  # reliability above its limit
-PROFILE_OK = 1 << 7  # the RCI profile in use is healthy
-OUTPUT_OK = 1 << 8  # the output was delivered (set by whoever delivers it)
+#: the trip's RCI profile exists and is healthy, and no newer profile of its route was passed
+#: over as corrupt or unhealthy (a trip without a profile has no predictions at all)
+PROFILE_OK = 1 << 7
+#: a prediction was produced for this sample and its values are finite; the engine cannot
+#: know whether a transport delivered it (an output layer that knows may clear the bit)
+OUTPUT_OK = 1 << 8
 
 CHECKS: dict[str, int] = {
     "can_ok": CAN_OK,

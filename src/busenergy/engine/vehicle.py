@@ -49,7 +49,9 @@ UNPROFILED_SPEED_M_S = 3.0
 #: The filters' R1 grows with the sample interval (a random walk per unit time); one
 #: interval counts as at most this many nominal (0.1 s) intervals: 60 s [1].
 MAX_DT_SCALE = 600.0
-_ALWAYS = ck.ESTIMATION_ACTIVE | ck.PROFILE_OK | ck.OUTPUT_OK
+#: Bits every prediction of a trip starts from; PROFILE_OK is added per trip (a healthy
+#: profile, none passed over), OUTPUT_OK per sample (finite values).
+_ALWAYS = ck.ESTIMATION_ACTIVE
 _ERRORS_OK = ck.DRIVE_OK | ck.AUX_OK | ck.TOTAL_OK
 
 
@@ -110,6 +112,7 @@ class _Trip:
         "aux_last_i",
         "bridged_s",
         "bridged_j",
+        "checks",
     )
 
     def __init__(
@@ -130,6 +133,8 @@ class _Trip:
         self.normative_kwh = normative_kwh
         self.flags: set[str] = set()
         self.last_projected_kwh = math.nan
+        # the checks every prediction of this trip starts from (PROFILE_OK set by the engine)
+        self.checks = _ALWAYS
         self.rec_t = array("f")
         self.rec_d = array("f")
         self.rec_ed = array("f")
@@ -423,7 +428,17 @@ class VehicleEngine:
         a_rel = a + bridged_j / eb * 100.0 if bridged_j > 0.0 and eb > 0.0 else a
         # reliability_pct inlined (NaN -> 0)
         rel = 0.0 if not a_rel <= 20.0 else (100.0 if a_rel < 1.0 else 100.0 - 5.0 * a_rel)
-        mask = _ALWAYS
+        mask = trip.checks
+        # OUTPUT_OK: a prediction was produced for this sample and its numbers are finite
+        # (whether a transport delivers it is the output layer's to know, not the engine's)
+        if (
+            math.isfinite(projected)
+            and math.isfinite(est)
+            and math.isfinite(meas)
+            and math.isfinite(m)
+            and math.isfinite(n)
+        ):
+            mask |= ck.OUTPUT_OK
         dt = cl.dt_s
         # CAN data at the feed's own rate: power present and the interval within a factor
         # of 2 of the feed's typical interval (any rate; unknown rate: not judged yet)
@@ -557,9 +572,13 @@ class VehicleEngine:
         active = self.profiles.active(route.id)
         if active is None:
             lookup, kind, normative = None, "none", math.nan
+            profile_ok = False
         else:
             lookup, kind = active.lookup, active.kind
             normative = active.profile.normative_kwh(route.unladen_mass_kg)
+            # PROFILE_OK: the profile in use is healthy and no newer one of the route had
+            # to be passed over as corrupt or unhealthy (the trip runs on a fallback then)
+            profile_ok = not active.skipped and active.profile.healthy
         trip_id = (
             self.learner.new_trip_id(self.vehicle_id, route.id, anchor[0])
             if self.learner is not None
@@ -575,6 +594,8 @@ class VehicleEngine:
             (self._drive_theta0_for(route), self._drive_p0),
             (self._aux_theta0, self._aux_p0),
         )
+        if profile_ok:
+            trip.checks = _ALWAYS | ck.PROFILE_OK
         if not self.has_drivetrain:
             trip.flags.add("battery_only")
         if lookup is None:

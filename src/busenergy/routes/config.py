@@ -209,8 +209,15 @@ def parse_routes(data: Mapping[str, Any], source: str = "routes file") -> RouteS
             if key not in t:
                 raise RoutesError(f"{where}: missing key {key!r}")
         rid = str(t["id"])
+        if "unladen_mass_kg" not in t:
+            # no silent default: the offline estimate scales with it (19,000 kg suits an
+            # 18 m bus and is 40 % off for a 12 m one)
+            raise RoutesError(
+                f"{where} ({rid}): missing key 'unladen_mass_kg' (the buses' unladen mass "
+                "in kg, e.g. unladen_mass_kg = 19000)"
+            )
         try:
-            mass = float(t.get("unladen_mass_kg", 19000.0))
+            mass = float(t["unladen_mass_kg"])
         except (TypeError, ValueError):
             raise RoutesError(f"{where} ({rid}): unladen_mass_kg must be a number") from None
         routes.append(

@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -550,7 +551,7 @@ def _decode_profile(row: sa.Row[Any], route_id: str, kind: str, label: str) -> R
     )
 
 
-def open_store(url_or_path: str, *, clock: Clock | None = None) -> Store:
+def open_store(url_or_path: str, *, clock: Clock | None = None, create: bool = True) -> Store:
     """Open (and create or migrate) the store at ``url_or_path``.
 
     Parameters
@@ -560,14 +561,23 @@ def open_store(url_or_path: str, *, clock: Clock | None = None) -> Store:
         ``sqlite:///PATH`` or ``postgresql://user@host/db`` (driven by psycopg 3).
     clock : callable, optional
         Returns the current time as an aware datetime (default: UTC now).
+    create : bool
+        False for commands that only read: a SQLite file that does not exist is refused
+        (a typo must not leave an empty store behind) instead of created.
 
     Raises
     ------
     StoreError
-        When the store cannot be reached, is not a busenergy store, or is newer than the
-        code; the message says what to do.
+        When the store cannot be reached, is not a busenergy store, is newer than the
+        code, or (``create=False``) does not exist; the message says what to do.
     """
     target = connect.resolve(url_or_path)
+    if not create and target.backend == "sqlite" and not target.in_memory:
+        if not Path(target.description).exists():
+            raise StoreError(
+                f"store {target.description!r} does not exist; check the path, or create "
+                "the store with 'busenergy profile build' or 'busenergy replay'"
+            )
     engine = connect.create_engine(target)
     try:
         migrations.migrate(engine, migrations.MIGRATIONS, description=target.description)

@@ -79,8 +79,8 @@ CHECK_TEXT: dict[str, tuple[str, str]] = {
     "aux_ok": ("Auxiliaries", "auxiliary estimate within 20 %"),
     "total_ok": ("Total", "total estimate within 20 %"),
     "reliability_ok": ("Reliability", "reliability above 80 %"),
-    "profile_ok": ("RCI profile", "reference profile healthy"),
-    "output_ok": ("Output sent", "prediction delivered"),
+    "profile_ok": ("RCI profile", "reference profile healthy, none passed over"),
+    "output_ok": ("Output", "prediction produced, values finite"),
 }
 
 #: Most points a profile array is binned to for the page [1].
