@@ -15,6 +15,7 @@ from busenergy.routes.detector import (
     ANCHOR,
     ARM,
     DEPART,
+    DISARM,
     END_BEFORE,
     END_HERE,
     NONE,
@@ -182,3 +183,73 @@ def test_routes_file_without_unladen_mass_is_refused():
         parse_routes({"routes": [table]})
     route = parse_routes({"routes": [{**table, "unladen_mass_kg": 13000}]}).get("12-X")
     assert route.unladen_mass_kg == 13000.0
+
+
+def test_heading_at_standstill_is_not_used():
+    """Issue 7 (3): GPS heading wanders while a bus stands; standing samples are tested by
+    the zone's box, and the heading is checked when the bus moves off."""
+    det = TripDetector([ROUTE])
+    s, p = START, STOP
+    events = feed(
+        det,
+        [
+            (s.lat, s.lon, 98, 0.0, 0.0, 0.0),  # standing, heading opposite the zone's
+            (s.lat, s.lon, 12, 0.0, 1.0, 0.0),  # armed all the same
+            (s.lat, s.lon, 200, 0.0, 60.0, 0.0),  # the departure anchor
+            (s.lat, s.lon, 278, 3.0, 61.0, 3.0),  # moves off on the route's heading
+        ],
+    )
+    assert events == [NONE, ARM, ANCHOR, DEPART]
+    det.begin(60.0, 0.0)
+    # at 0.2 Hz one moving sample in the stop zone, then standing with a wandering heading
+    events = feed(
+        det,
+        [
+            (51.45, 5.43, 300, 10.0, 600.0, 5000.0),
+            (p.lat, p.lon, 309, 4.0, 900.0, 8600.0),  # the last moving heading: 309
+            (p.lat, p.lon, 120, 0.0, 905.0, 8605.0),  # first standstill: the trip ends
+        ],
+    )
+    assert events == [NONE, NONE, END_HERE]
+
+
+def test_moving_off_with_another_heading_is_no_departure():
+    det = TripDetector([ROUTE])
+    s = START
+    events = feed(
+        det,
+        [
+            (s.lat, s.lon, 98, 0.0, 0.0, 0.0),
+            (s.lat, s.lon, 98, 0.0, 1.0, 0.0),
+            (s.lat, s.lon, 98, 3.0, 2.0, 3.0),  # drives off the other way: not this route
+            (s.lat, s.lon + 0.001, 98, 8.0, 5.0, 30.0),
+        ],
+    )
+    assert events == [NONE, ARM, DISARM, NONE]
+
+
+def test_creeping_in_the_start_zone_is_not_a_departure():
+    """Issue 7 (4): departure is the last standstill inside the start zone before the bus
+    leaves it; a standstill after it has left the zone's box restarts nothing."""
+    det = TripDetector([ROUTE])
+    s = START
+    dlon = 0.0001  # about 7 m
+    events = feed(
+        det,
+        [
+            (s.lat, s.lon, 278, 0.0, 0.0, 0.0),
+            (s.lat, s.lon, 278, 0.0, 1.0, 0.0),
+            (s.lat, s.lon - dlon, 278, 2.0, 5.0, 7.0),  # creeps forward: estimated at once
+        ],
+    )
+    assert events == [NONE, ARM, DEPART]
+    det.begin(1.0, 0.0)
+    # stops again inside the zone, heading wandering: the trip restarts there
+    assert det.update(s.lat, s.lon - dlon, 40, 0.0, 9.0, 7.0) == RESTART
+    det.begin(9.0, 7.0)
+    assert det.update(s.lat, s.lon - dlon, 300, 0.0, 30.0, 7.0) == RESTART
+    det.begin(30.0, 7.0)
+    # leaves the box, turns and stands in it again (within 89 m): no restart any more
+    assert det.update(s.lat, s.lon - 0.0005, 278, 8.0, 40.0, 40.0) == NONE
+    assert det.update(s.lat, s.lon - 0.0003, 98, 3.0, 50.0, 60.0) == NONE
+    assert det.update(s.lat, s.lon - 0.0003, 98, 0.0, 52.0, 61.0) == NONE

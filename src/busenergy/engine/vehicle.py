@@ -34,6 +34,7 @@ from busenergy.routes.detector import (
     ARM,
     ARRIVING,
     DEPART,
+    DISARM,
     END_BEFORE,
     END_HERE,
     IDLE,
@@ -521,6 +522,9 @@ class VehicleEngine:
         """Handle a detector event; True when this sample is not part of a trip."""
         if event == ARM or event == ANCHOR:
             self._anchor = self._snapshot()
+            return True
+        if event == DISARM:  # moved off with another route's heading: no trip here
+            self._anchor = (math.nan, math.nan, math.nan, math.nan, math.nan)
             return True
         if event == DEPART:
             if self.detector.state != IDLE and math.isnan(self._anchor[0]):

@@ -4,15 +4,32 @@ A streaming state machine, O(routes) per sample (the candidate routes of the bus
 
     IDLE --2 samples in a start zone--> ARMED --moves off (speed > v_move)--> RUNNING
     ARMED --leaves the zone without moving--> RUNNING (passed through)
+    ARMED --moves off or leaves with the wrong heading--> IDLE (DISARM: not this route)
+    RUNNING --stands still again before it has left the start zone--> RUNNING (RESTART)
     RUNNING --2 samples in the stop zone--> ARRIVING
     ARRIVING --first standstill in the zone, or leaving it--> IDLE (trip ended)
     RUNNING/ARRIVING --distance or time far beyond the reference--> IDLE (abandoned)
     RUNNING --2 samples in another route's start zone--> IDLE (abandoned: left its route)
 
-While ARMED the *departure anchor* is the latest sample standing still in the start zone
-(or the arming sample when it passes through): the trip starts there, so waiting or
-charging at the terminal is never trip energy. A trip ends at the first standstill in
-the stop zone, or at the last sample inside it when it never stands still.
+**Departure** (CONTRACT.md: "the moment it starts moving on the route after standing in,
+or passing through, the start zone"): the trip starts at the *last standstill inside the
+start zone before the bus leaves the zone*, or, when it never stands still there, at the
+sample that armed it. While ARMED every standstill in the zone is the new departure
+anchor; a bus that creeps a few metres inside the zone and stops again has not departed:
+once moving the trip is estimated at once, but a standstill still inside the start zone
+(RESTART) moves its start there. The restart test is positional only and ends for good
+once the bus has been outside the zone's box. Waiting, charging or creeping at the
+terminal is never trip energy.
+
+**Arrival**: the first standstill in the stop zone, or the last sample inside it when it
+never stands still there.
+
+**Heading at standstill.** GPS heading wanders while a bus stands, so no decision depends
+on a standing sample's heading: in IDLE and ARMED a standing sample is tested by the
+zone's box alone, and the heading is checked when the bus moves off (a bus that moves
+off with the wrong heading has not departed on this route: DISARM, or the route whose
+start zone matches the heading when zones share a box); while RUNNING a standing sample
+is tested with the last heading measured while moving (speed above ``stand_speed_m_s``).
 
 The detector only classifies samples; the engine keeps the energies and the anchors.
 """
@@ -22,7 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from busenergy.routes.config import Route
+from busenergy.routes.config import Route, Zone, heading_difference_deg
 
 #: Detector states.
 IDLE, ARMED, RUNNING, ARRIVING = 0, 1, 2, 3
@@ -37,7 +54,23 @@ END_HERE = 4  # the trip ended at this sample (standstill in the stop zone)
 END_BEFORE = 5  # the trip ended at the previous sample (the bus left the stop zone)
 ABANDON = 6  # the trip is abandoned at this sample (left its route / far too long)
 RESTART = 7  # stood still again in the start zone after departing: new anchor, trip restarts
-EVENT_NAMES = ("none", "arm", "anchor", "depart", "end_here", "end_before", "abandon", "restart")
+DISARM = 8  # armed, but moved off with another route's heading: no trip, forget the anchor
+EVENT_NAMES = (
+    "none",
+    "arm",
+    "anchor",
+    "depart",
+    "end_here",
+    "end_before",
+    "abandon",
+    "restart",
+    "disarm",
+)
+
+
+def _in_box(zone: Zone, lat_deg: float, lon_deg: float) -> bool:
+    """The zone's position test alone (no heading); NaN never matches."""
+    return abs(lat_deg - zone.lat) < zone.lat_range and abs(lon_deg - zone.lon) < zone.lon_range
 
 
 class TripDetector:
@@ -72,6 +105,8 @@ class TripDetector:
         "_start_hits",
         "_stop_hits",
         "_prev_in_start",
+        "_moving_heading_deg",
+        "_left_start",
         "max_distance_m",
         "max_duration_s",
         "start_time_s",
@@ -90,6 +125,9 @@ class TripDetector:
         self._start_hits = [0] * len(self.routes)
         self._stop_hits = 0
         self._prev_in_start = False
+        # the last heading measured while moving (NaN before the first moving sample)
+        self._moving_heading_deg = math.nan
+        self._left_start = False
         self.max_distance_m = math.inf
         self.max_duration_s = math.inf
         self.start_time_s = math.nan
@@ -112,6 +150,12 @@ class TripDetector:
         self.start_time_s = time_s
         self.start_distance_m = distance_m
 
+    def _depart(self) -> int:
+        self.state = RUNNING
+        self._stop_hits = 0
+        self._left_start = False
+        return DEPART
+
     def update(
         self,
         lat_deg: float,
@@ -123,10 +167,17 @@ class TripDetector:
     ) -> int:
         """Classify one cleaned sample; return an event code (module constants)."""
         state = self.state
+        standing = not speed_m_s > self.stand_speed_m_s  # NaN speed counts as standing
+        if not standing:
+            self._moving_heading_deg = heading_deg
         if state == IDLE:
             hits = self._start_hits
             for i, r in enumerate(self.routes):
-                if r.start.contains(lat_deg, lon_deg, heading_deg):
+                z = r.start
+                # standing: the box alone (the heading is checked when the bus moves off)
+                if _in_box(z, lat_deg, lon_deg) and (
+                    standing or heading_difference_deg(heading_deg, z.heading) < z.heading_range
+                ):
                     hits[i] += 1
                     if hits[i] >= 2:
                         self.state = ARMED
@@ -136,9 +187,7 @@ class TripDetector:
                             hits[j] = 0
                         if speed_m_s > self.move_speed_m_s:
                             # passing through: depart right away from this sample
-                            self.state = RUNNING
-                            self._stop_hits = 0
-                            return DEPART
+                            return self._depart()
                         return ARM
                 else:
                     hits[i] = 0
@@ -148,20 +197,25 @@ class TripDetector:
             self._reset()
             return NONE
         if state == ARMED:
-            inside = route.start.contains(lat_deg, lon_deg, heading_deg)
-            # at standstill the GPS heading is unreliable: a standing bus in the box stays
-            if not inside and speed_m_s <= self.stand_speed_m_s:
-                inside = (
-                    abs(lat_deg - route.start.lat) < route.start.lat_range
-                    and abs(lon_deg - route.start.lon) < route.start.lon_range
-                )
+            inside = _in_box(route.start, lat_deg, lon_deg)
+            if standing:
+                # a standstill in the box is the new anchor, whatever the heading says; a
+                # standing sample outside it (a GPS jump) is no departure
+                return ANCHOR if inside else NONE
             if speed_m_s > self.move_speed_m_s or not inside:
-                self.state = RUNNING
-                self._stop_hits = 0
-                return DEPART
-            if speed_m_s <= self.stand_speed_m_s:
-                return ANCHOR
-            return NONE
+                # moving off or leaving: now the heading must say this route
+                z = route.start
+                if heading_difference_deg(heading_deg, z.heading) < z.heading_range:
+                    return self._depart()
+                for r in self.routes:
+                    if r is not route and r.start.contains(lat_deg, lon_deg, heading_deg):
+                        self.route = r  # zones sharing a box: the heading picks the route
+                        return self._depart()
+                self._reset()
+                return DISARM
+            return NONE  # creeping inside the zone: not departed yet
+        if standing:
+            heading_deg = self._moving_heading_deg  # the standing sample's own is noise
         # RUNNING or ARRIVING
         if (
             distance_m - self.start_distance_m > self.max_distance_m
@@ -192,15 +246,13 @@ class TripDetector:
                     self._reset()
                     self.abandon_reason = "left_route"
                     return ABANDON
-                # stood still again right in the start zone: the real departure is later
-                if (
-                    speed_m_s <= self.stand_speed_m_s
-                    and distance_m - self.start_distance_m < 1000.0
-                    and route.start.contains(lat_deg, lon_deg, heading_deg)
-                    and distance_m - self.start_distance_m
-                    < 2.0 * 111e3 * max(route.start.lat_range, route.start.lon_range)
-                ):
-                    return RESTART
+                # stood still again before leaving the start zone: it crept, the real
+                # departure is later (position only; over once it has left the box)
+                if not self._left_start:
+                    if not _in_box(route.start, lat_deg, lon_deg):
+                        self._left_start = True
+                    elif standing:
+                        return RESTART
             return NONE
         # ARRIVING
         inside = (

@@ -35,7 +35,10 @@ class TripRecord:
     ----------
     trip_index : Trip number within the bus day, from 0 [1].
     route_id : Scheduled route.
-    start_index : Sample of the departure from the start terminal [1].
+    start_index : Sample of the departure from the start terminal: the last standstill
+        there before the bus leaves the start zone, the detector's departure rule
+        (busenergy.routes.detector); the layover, boarding and charging before it are not
+        the trip's [1].
     end_index : Sample of the arrival standstill at the last stop (exclusive end of the
         trip's samples) [1].
     diverted : True when the trip left the route and never reached the stop zone.
