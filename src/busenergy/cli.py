@@ -317,6 +317,24 @@ def replay_cmd(
         )
         if flagged:
             out.print("cleaning: " + ", ".join(f"{k}={v:,}" for k, v in flagged.items()))
+        _print_skipped(result.trips, store)
+
+
+def _print_skipped(trips: Any, store: str) -> None:
+    """Say which trips the store already held (issue 7 (8): running twice is safe)."""
+    from busenergy.engine.learning import ALREADY_STORED
+
+    if trips.empty:
+        return
+    seen = trips[trips["flags"].str.split(";").apply(lambda f: ALREADY_STORED in f)]
+    if seen.empty:
+        return
+    first, last = seen["start_time"].min(), seen["start_time"].max()
+    out.print(
+        f"skipped {len(seen)} of {len(trips)} trips already in {store} (same vehicle and "
+        f"departure time, departures {first:.1f}..{last:.1f} s): not stored or learned "
+        "from again"
+    )
 
 
 def _write_frame(frame: Any, path: Path) -> None:

@@ -288,7 +288,8 @@ class ProfileStore(Protocol):
     - ``save_profile(profile)``: store a base/prior/updated profile as the newest of its kind.
     - ``new_trip_id(vehicle_id, route_id, start_time)``: an id unique within the store.
     - ``save_trip(summary, trip_profile)``: the trip summary and (when healthy) its trip
-      profile, which then counts as pending for the next post-processing.
+      profile, which then counts as pending for the next post-processing; False, storing
+      nothing, when a trip of that vehicle and departure time is already stored.
     - ``pending_trip_profiles(route_id)``: stored trip profiles not yet averaged, oldest
       first, as (trip id, profile).
     - ``save_updated_profile(profile, consumed_trips)``: store an updated profile and mark
@@ -303,7 +304,7 @@ class ProfileStore(Protocol):
 
     def new_trip_id(self, vehicle_id: str, route_id: str, start_time: float) -> str: ...
 
-    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> None: ...
+    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool: ...
 
     def pending_trip_profiles(self, route_id: str) -> list[tuple[str, RouteProfile]]: ...
 

@@ -689,11 +689,32 @@ def test_corrupt_profile_is_passed_over_with_a_warning(logs: Logs, store: Path, 
 def test_corrupt_updated_profile_falls_back_to_base(logs: Logs, store: Path, tmp_path: Path):
     _, _, first = replay(logs, store, tmp_path)  # makes updated profiles
     _corrupt(store, "T-A", ("updated",))
-    result, _, trips = replay(logs, store, tmp_path)
+    # a later week (same day 3 shifted): new trips, which the store learns from again
+    later = tmp_path / "later.csv"
+    logs.frame3.assign(time=logs.frame3["time"] + 7 * DAY_S).to_csv(later, index=False)
+    result, _, trips = replay(logs, store, tmp_path, later)
     assert not set(first["trip"]) & set(trips["trip"]), "trip ids are unique in the store"
     assert "updated profile" in result.stderr and "is corrupt" in result.stderr
     a = trips[trips.route_id == "T-A"]
     assert list(a["profile"]) == ["base", "base", "updated", "updated"]
+
+
+def test_replaying_the_same_data_twice_stores_and_learns_nothing_twice(
+    logs: Logs, store: Path, tmp_path: Path
+):
+    """Issue 7 (8): a second replay of the same files held 20 trips for 10 and updated the
+    profiles again from the copies; trips are their vehicle and departure time."""
+    first_result, _, first = replay(logs, store, tmp_path)
+    assert "skipped" not in first_result.stdout
+    after_first = store_counts(store)
+    assert after_first["trips"] == len(first) > 0
+    result, _, again = replay(logs, store, tmp_path)
+    assert list(again["start_time"]) == list(first["start_time"])  # the same trips
+    assert all("already_stored" in f.split(";") for f in again["flags"])
+    assert f"skipped {len(again)} of {len(again)} trips already in {store}" in result.stdout
+    # no trip, trip profile or updated profile more (trip ids were drawn, nothing else)
+    counts = store_counts(store)
+    assert {**counts, "trip_counter": 0} == {**after_first, "trip_counter": 0}
 
 
 # --------------------------------------------------------------------------- PostgreSQL

@@ -12,7 +12,7 @@ from busenergy.engine import EngineSettings, build_profile, replay
 from busenergy.engine.vehicle import reliability_pct
 from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.readers import TelemetryTable, table_from_frame
-from tests.synth import make_day, route_set
+from tests.synth import M_PER_DEG_LON, make_day, route_set
 
 
 def table(frame: pd.DataFrame, drop: tuple[str, ...] = ()) -> TelemetryTable:
@@ -250,6 +250,7 @@ def test_profile_and_output_checks_mean_what_they_say(day):
     assert base is not None
     rci = base.rci_m_s2.copy()
     rci[3] = np.nan
+    store = MemoryStore(profiles=dict(store.profiles))  # the same profiles, no trips yet
     store.save_profile(replace(base, kind="updated", rci_m_s2=rci))  # unhealthy
     # learning on (it looks at updated profiles): T-A's first two trips fall back to the
     # base profile, then their average replaces the corrupt updated one
@@ -263,3 +264,84 @@ def test_profile_and_output_checks_mean_what_they_say(day):
     assert not (pred.loc[fell_back, "checks"] & PROFILE_OK).any()
     assert (pred.loc[~fell_back, "checks"] & PROFILE_OK).all()
     assert (pred["checks"] & OUTPUT_OK).all()
+
+
+def _wander_at_standstill(frame: pd.DataFrame, seed: int) -> pd.DataFrame:
+    """GPS heading at standstill is noise: uniform 0..360 whenever the bus stands."""
+    out = frame.copy()
+    standing = out["speed"].to_numpy() <= 0.0
+    rng = np.random.default_rng(seed)
+    out.loc[standing, "heading"] = rng.uniform(0.0, 360.0, int(standing.sum()))
+    return out
+
+
+@pytest.mark.parametrize("dt_s", [0.1, 1.0, 5.0])
+def test_heading_wandering_at_standstill_changes_no_departure_or_arrival(dt_s: float):
+    """Issue 7 (3): departure and arrival within one sample of the truth (tests/synth.py:
+    departure = last standstill before moving, arrival = first standstill at the far
+    terminal) although the heading is random while the bus stands in the zones."""
+    frame = make_day(n_trips=6, seed=11, dt=dt_s)
+    truth = pd.DataFrame(frame.attrs["truth"])
+    wandering = _wander_at_standstill(frame, seed=5)
+    routes = route_set()
+    store = MemoryStore()
+    build_profile(table(wandering), routes, "T-A", store)
+    build_profile(table(wandering), routes, "T-B", store)
+    trips = replay(table(wandering), routes, store, EngineSettings()).trips
+    assert list(trips["route_id"]) == list(truth["route_id"])
+    assert (trips["status"] == "complete").all()
+    # the synth's bus pulls away and brakes at 1 m/s^2: it is at or below the 0.3 m/s
+    # standstill threshold for 0.3 s next to the truth's standstills
+    atol = 1.01 * dt_s + 0.3
+    np.testing.assert_allclose(trips["start_time"], truth["start_time"], atol=atol, rtol=0)
+    np.testing.assert_allclose(trips["end_time"], truth["end_time"], atol=atol, rtol=0)
+
+
+def test_creeping_in_the_start_zone_moves_the_departure():
+    """Issue 7 (4): the bus creeps 4.5 m forward 60 s before departing and stands again
+    (heading wandering while it stands): the trip starts at the last standstill before it
+    leaves the zone (the truth's start), and the creep is not trip energy."""
+    frame = make_day(n_trips=4, seed=12, dt=0.1)
+    truth = pd.DataFrame(frame.attrs["truth"])
+    t = frame["time"].to_numpy()
+    speed = frame["speed"].to_numpy().copy()
+    dist = frame["distance"].to_numpy().copy()
+    lon = frame["lon"].to_numpy().copy()
+    for row in truth.itertuples():
+        creep = (t >= row.start_time - 60.0) & (t < row.start_time - 57.0)
+        after = (t >= row.start_time - 57.0) & (t <= row.start_time)
+        sign = -1.0 if row.route_id == "T-A" else 1.0  # forward: west on T-A, east on T-B
+        speed[creep] = 1.5
+        step = np.cumsum(creep) * 0.15  # 1.5 m/s at 10 Hz
+        moved = np.where(creep, step, 0.0) + np.where(after, 4.5, 0.0)
+        lon += sign * moved / M_PER_DEG_LON
+        dist += np.where(t >= row.start_time - 60.0, np.minimum(step, 4.5), 0.0)
+    crept = _wander_at_standstill(frame.assign(speed=speed, distance=dist, lon=lon), seed=6)
+    routes = route_set()
+    store = MemoryStore()
+    build_profile(table(crept), routes, "T-A", store)
+    build_profile(table(crept), routes, "T-B", store)
+    trips = replay(table(crept), routes, store, EngineSettings()).trips
+    assert list(trips["route_id"]) == list(truth["route_id"])
+    np.testing.assert_allclose(trips["start_time"], truth["start_time"], atol=0.41, rtol=0)
+    np.testing.assert_allclose(trips["measured_kwh"], truth["battery_kwh"], rtol=0.01)
+
+
+def test_replaying_the_same_day_twice_learns_nothing_twice(day):
+    """Issue 7 (8): the same data seen again (a rerun, overlapping files) stores no trip
+    twice and updates no profile from the copies; each copy is flagged already_stored."""
+    routes = route_set()
+    store = MemoryStore()
+    build_profile(table(day), routes, "T-A", store)
+    build_profile(table(day), routes, "T-B", store)
+    first = replay(table(day), routes, store, EngineSettings()).trips
+    assert not first["flags"].str.contains("already_stored").any()
+    updated = {r: store.load_profile(r, "updated") for r in ("T-A", "T-B")}
+    assert all(p is not None for p in updated.values())
+    pending = {r: list(v) for r, v in store.pending.items()}
+    again = replay(table(day), routes, store, EngineSettings()).trips
+    assert list(again["start_time"]) == list(first["start_time"])
+    assert again["flags"].str.split(";").apply(lambda f: "already_stored" in f).all()
+    assert len(store.trips) == len(first)
+    assert {r: store.load_profile(r, "updated") for r in updated} == updated
+    assert {r: list(v) for r, v in store.pending.items()} == pending

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import secrets
 import time
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -126,10 +127,16 @@ def _make_summary(
     trip: str,
     route_id: str = "401-A",
     vehicle_id: str = "7",
-    start_time: float = 0.0,
+    start_time: float | None = None,
     **overrides: Any,
 ) -> TripSummary:
-    """A complete trip summary with plausible values."""
+    """A complete trip summary with plausible values.
+
+    A trip is its vehicle and departure time (unique in the store): by default each trip
+    id gets its own departure time.
+    """
+    if start_time is None:
+        start_time = 1.7e9 + float(zlib.crc32(trip.encode()) % 1_000_000)
     values: dict[str, Any] = {
         "vehicle_id": vehicle_id,
         "route_id": route_id,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -139,3 +140,67 @@ def test_version_1_store_with_trips_is_upgraded_to_trip_accounting(store_url: st
     with open_store(store_url) as store:
         (old,) = store.list_trips()
         assert (old.trip, old.bridged_s, old.bridged_kwh) == ("old", 0.0, 0.0)
+
+
+def test_version_2_store_with_duplicate_trips_keeps_the_first_of_each(store_url: str) -> None:
+    """Issue 7 (8): a store filled by two replays of the same data held each trip twice;
+    migration 3 keeps the first stored copy (with its trip profile) and makes a trip its
+    vehicle and departure time."""
+    engine = _engine(store_url)
+    columns = (
+        "trip, vehicle_id, route_id, start_time, end_time, distance_m, measured_kwh, "
+        "normative_kwh, final_projected_kwh, profile, status, drive_kwh, aux_kwh, mass_kg, "
+        "aux_gain, flags, n_samples, created_at"
+    )
+    rows = [  # (trip, vehicle, departure, stored at)
+        ("first", "bus1", 100.0, "2026-01-01 00:00:00"),
+        ("copy", "bus1", 100.0, "2026-01-02 00:00:00"),
+        ("copy2", "bus1", 100.0, "2026-01-02 00:00:00"),
+        ("other-bus", "bus2", 100.0, "2026-01-02 00:00:00"),
+        ("later", "bus1", 200.0, "2026-01-02 00:00:00"),
+    ]
+    try:
+        migrations.migrate(engine, target=2)
+        with engine.begin() as conn:
+            for trip, vehicle, start, created in rows:
+                conn.exec_driver_sql(
+                    f"INSERT INTO trips ({columns}) VALUES ('{trip}', '{vehicle}', 'R', "
+                    f"{start}, 2.0, 3.0, 4.0, 5.0, 6.0, 'base', 'complete', 1.0, 1.0, "
+                    f"19000.0, 1.0, '', 10, '{created}')"
+                )
+            for trip in ("first", "copy"):
+                conn.exec_driver_sql(
+                    "INSERT INTO trip_profiles (trip, route_id, vehicle_id, created_at, "
+                    "consumed, trip_count, n_points, arrays, checksum, provenance, units) "
+                    f"VALUES ('{trip}', 'R', 'bus1', '2026-01-01 00:00:00', false, 1, 2, "
+                    "'x', 'c', '{}', '{}')"
+                )
+        assert migrations.migrate(engine) == (2, SCHEMA_VERSION)
+        with engine.connect() as conn:
+            trips = sorted(r[0] for r in conn.exec_driver_sql("SELECT trip FROM trips"))
+            kept = [r[0] for r in conn.exec_driver_sql("SELECT trip FROM trip_profiles")]
+        assert trips == ["first", "later", "other-bus"]
+        assert kept == ["first"]
+        indexes = {i["name"]: i for i in sa.inspect(engine).get_indexes("trips")}
+        assert indexes["uq_trips_vehicle_start"]["unique"]
+    finally:
+        engine.dispose()
+
+
+def test_a_trip_is_its_vehicle_and_departure_time(store_url: str, make_summary: Any) -> None:
+    """Issue 7 (8): the same trip seen again is not stored (save_trip says so)."""
+    with open_store(store_url) as store:
+        assert store.save_trip(make_summary("a", vehicle_id="bus1", start_time=100.0), None)
+        again = make_summary("b", vehicle_id="bus1", start_time=100.0, measured_kwh=99.0)
+        assert store.save_trip(again, None) is False
+        assert store.save_trip(make_summary("c", vehicle_id="bus2", start_time=100.0), None)
+        trips = store.list_trips()
+        assert sorted(t.trip for t in trips) == ["a", "c"]
+        assert {t.measured_kwh for t in trips} == {13.1}
+        # the unique key holds even when the check before the insert is bypassed
+        with store.engine.begin() as conn, pytest.raises(sa.exc.IntegrityError):
+            conn.execute(
+                sa.insert(schema.trips).values(
+                    **{**again.to_dict(), "created_at": datetime.now(UTC)}
+                )
+            )

@@ -19,6 +19,10 @@ from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_pro
 from busenergy.profiles import updated_profile as average_updated
 from busenergy.records import ProfileStore, TripSummary, choose_profile
 
+#: Flag of a finished trip the store already held (same vehicle and departure time): it
+#: was neither stored nor learned from again.
+ALREADY_STORED = "already_stored"
+
 
 @dataclass(frozen=True)
 class ActiveProfile:
@@ -106,6 +110,7 @@ class Learner:
         self.trips_per_update = trips_per_update
         self.updates = 0
         self.failed_updates = 0
+        self.skipped = 0
 
     def new_trip_id(self, vehicle_id: str, route_id: str, start_time_s: float) -> str:
         """A trip id unique within the store."""
@@ -131,7 +136,12 @@ class Learner:
                 flags.add("trip_data_unhealthy")
             tp = None
         summary = replace(summary, flags=";".join(sorted(flags)))
-        self.store.save_trip(summary, tp)
+        if not self.store.save_trip(summary, tp):
+            # the store has seen this trip (same vehicle and departure time): data replayed
+            # again stores and learns from no trip twice
+            flags.add(ALREADY_STORED)
+            self.skipped += 1
+            return replace(summary, flags=";".join(sorted(flags)))
         if tp is not None:
             if self._post_process(summary.route_id, tp.mass_kg):
                 flags.add("profile_updated")

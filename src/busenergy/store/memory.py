@@ -16,6 +16,7 @@ class MemoryStore:
     trips: list[TripSummary] = field(default_factory=list)
     pending: dict[str, list[tuple[str, RouteProfile]]] = field(default_factory=dict)
     _counter: int = 0
+    _seen: set[tuple[str, float]] = field(default_factory=set)
 
     def load_profile(self, route_id: str, kind: str) -> RouteProfile | None:
         return self.profiles.get((route_id, kind))
@@ -27,10 +28,15 @@ class MemoryStore:
         self._counter += 1
         return f"{route_id}:{vehicle_id}:{self._counter}"
 
-    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> None:
+    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool:
+        key = (summary.vehicle_id, summary.start_time)  # a trip is its vehicle and departure
+        if key in self._seen:
+            return False
+        self._seen.add(key)
         self.trips.append(summary)
         if trip_profile is not None:
             self.pending.setdefault(summary.route_id, []).append((summary.trip, trip_profile))
+        return True
 
     def pending_trip_profiles(self, route_id: str) -> list[tuple[str, RouteProfile]]:
         return list(self.pending.get(route_id, []))

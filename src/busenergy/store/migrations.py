@@ -123,8 +123,29 @@ def _v2_trip_accounting(conn: sa.Connection) -> None:
         conn.exec_driver_sql(f"ALTER TABLE trips ADD COLUMN {name} DOUBLE PRECISION")
 
 
+def _v3_trip_identity(conn: sa.Connection) -> None:
+    """Version 3: a trip is its vehicle and departure time (frozen DDL).
+
+    Stores written before it may hold the same trip twice (the same data replayed twice,
+    issue 7 (8)); of each such group the first stored row (lowest ``created_at``, then trip
+    id) is kept and the later copies are deleted with their trip profiles, then the unique
+    index ``uq_trips_vehicle_start`` on ``(vehicle_id, start_time)`` is created.
+    """
+    later_copies = (
+        "SELECT t.trip FROM trips t WHERE EXISTS (SELECT 1 FROM trips o "
+        "WHERE o.vehicle_id = t.vehicle_id AND o.start_time = t.start_time "
+        "AND (o.created_at < t.created_at OR (o.created_at = t.created_at AND o.trip < t.trip)))"
+    )
+    # trip profiles first, while the subquery still sees every copy
+    conn.exec_driver_sql(f"DELETE FROM trip_profiles WHERE trip IN ({later_copies})")
+    conn.exec_driver_sql(f"DELETE FROM trips WHERE trip IN ({later_copies})")
+    conn.exec_driver_sql(
+        "CREATE UNIQUE INDEX uq_trips_vehicle_start ON trips (vehicle_id, start_time)"
+    )
+
+
 #: Every migration, in order; ``len(MIGRATIONS)`` is the code's schema version.
-MIGRATIONS: tuple[Migration, ...] = (_v1_initial, _v2_trip_accounting)
+MIGRATIONS: tuple[Migration, ...] = (_v1_initial, _v2_trip_accounting, _v3_trip_identity)
 
 if len(MIGRATIONS) != schema.SCHEMA_VERSION:  # pragma: no cover - guards a code edit
     raise RuntimeError("schema.SCHEMA_VERSION must equal len(migrations.MIGRATIONS)")

@@ -16,7 +16,9 @@ Tables
 ``trips``
     One row per :class:`~busenergy.records.TripSummary`; NaN floats are NULL on
     SQLite (read back as NaN). ``bridged_s``/``bridged_kwh`` (version 2) are NULL for
-    trips stored before version 2 (read back as 0: nothing was accounted then).
+    trips stored before version 2 (read back as 0: nothing was accounted then). A trip is
+    identified by its vehicle and departure time: ``(vehicle_id, start_time)`` is unique
+    (version 3), so data replayed twice stores and learns from no trip twice.
 ``trip_profiles``
     Single-trip profiles waiting to be averaged into an updated profile (``consumed``
     false) or already used; oldest first by ``id``; ``trip`` is unique.
@@ -30,7 +32,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 #: Schema version these tables correspond to (the number of migrations).
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 #: Kinds of reference profile the ``profiles`` table holds.
 REFERENCE_KINDS: tuple[str, ...] = ("base", "updated", "prior")
@@ -98,6 +100,7 @@ trips = sa.Table(
     sa.Column("bridged_s", sa.Double, nullable=True),
     sa.Column("bridged_kwh", sa.Double, nullable=True),
     sa.Index("ix_trips_route_start", "route_id", "start_time"),
+    sa.Index("uq_trips_vehicle_start", "vehicle_id", "start_time", unique=True),
 )
 
 trip_profiles = sa.Table(

@@ -322,11 +322,13 @@ class Store:
             n = int(pk[0])
         return f"{route_id}-{vehicle_id}-{n:06d}"
 
-    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> None:
+    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool:
         """Store the trip summary and (when given) its trip profile in one transaction.
 
-        The trip profile then counts as pending. Raises :class:`StoreError` when the trip id
-        is already stored and :class:`ProfileError` when the profile does not fit the trip.
+        The trip profile then counts as pending. Returns False, storing nothing, when a trip
+        of the same vehicle and departure time is already stored (the same data seen
+        again). Raises :class:`StoreError` when the trip id is already stored and
+        :class:`ProfileError` when the profile does not fit the trip.
         """
         profile_values: dict[str, Any] | None = None
         if trip_profile is not None:
@@ -351,18 +353,29 @@ class Store:
         for name in _TRIP_FLOAT_FIELDS:
             trip_values[name] = _float_to_db(trip_values[name])
         trip_values["created_at"] = self._clock()
+        t = schema.trips
+        same = sa.select(t.c.trip).where(
+            t.c.vehicle_id == summary.vehicle_id, t.c.start_time == trip_values["start_time"]
+        )
         try:
             with self._write(f"save trip {summary.trip}") as conn:
-                conn.execute(sa.insert(schema.trips).values(**trip_values))
+                if conn.execute(same).first() is not None:
+                    return False
+                conn.execute(sa.insert(t).values(**trip_values))
                 if profile_values is not None:
                     conn.execute(sa.insert(schema.trip_profiles).values(**profile_values))
         except StoreError as exc:
-            if isinstance(exc.__cause__, IntegrityError) and self._trip_exists(summary.trip):
-                raise StoreError(
-                    f"trip {summary.trip} is already stored in {self._description}; "
-                    "get trip ids from new_trip_id"
-                ) from exc
+            if isinstance(exc.__cause__, IntegrityError):
+                if self._trip_exists(summary.trip):
+                    raise StoreError(
+                        f"trip {summary.trip} is already stored in {self._description}; "
+                        "get trip ids from new_trip_id"
+                    ) from exc
+                with self._read("look up a trip") as conn:
+                    if conn.execute(same).first() is not None:
+                        return False  # another process stored it meanwhile
             raise
+        return True
 
     def _trip_exists(self, trip: str) -> bool:
         with self._read("look up a trip") as conn:
