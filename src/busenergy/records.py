@@ -289,7 +289,8 @@ class ProfileStore(Protocol):
     - ``new_trip_id(vehicle_id, route_id, start_time)``: an id unique within the store.
     - ``save_trip(summary, trip_profile)``: the trip summary and (when healthy) its trip
       profile, which then counts as pending for the next post-processing; False, storing
-      nothing, when a trip of that vehicle and departure time is already stored.
+      nothing, when a trip of that vehicle and departure time is already stored (unless
+      the new one :func:`supersedes` it).
     - ``pending_trip_profiles(route_id)``: stored trip profiles not yet averaged, oldest
       first, as (trip id, profile).
     - ``save_updated_profile(profile, consumed_trips)``: store an updated profile and mark
@@ -330,6 +331,20 @@ class ProfileChoice:
     kind: str
     profile: RouteProfile
     skipped: tuple[str, ...] = ()
+
+
+def supersedes(new: TripSummary, stored_status: str, stored_flags: str) -> bool:
+    """True when ``new`` replaces the stored trip of the same vehicle and departure time.
+
+    A trip is its vehicle and departure time, stored once; the one exception is a trip cut
+    off by the end of its data (``abandoned``, flag ``stream_ended``) that a later run over
+    more data (overlapping files, the rest of the day) sees ``complete``.
+    """
+    return (
+        new.status == "complete"
+        and stored_status == "abandoned"
+        and "stream_ended" in stored_flags.split(";")
+    )
 
 
 def choose_profile(
@@ -390,4 +405,5 @@ __all__ = [
     "TelemetryBatch",
     "TripSummary",
     "choose_profile",
+    "supersedes",
 ]

@@ -204,3 +204,32 @@ def test_a_trip_is_its_vehicle_and_departure_time(store_url: str, make_summary: 
                     **{**again.to_dict(), "created_at": datetime.now(UTC)}
                 )
             )
+
+
+def test_a_trip_cut_off_by_the_end_of_its_data_is_replaced_when_seen_whole(
+    store_url: str, make_summary: Any
+) -> None:
+    """Issue 7 (8): overlapping files: a run over the morning stored the last trip as
+    abandoned (stream_ended); a run over the whole day sees it complete and replaces it,
+    once; a trip abandoned for another reason stays as stored."""
+    cut = make_summary("cut", start_time=100.0, status="abandoned", flags="stream_ended")
+    left = make_summary("left", start_time=300.0, status="abandoned", flags="left_route")
+    with open_store(store_url) as store:
+        assert store.save_trip(cut, None) and store.save_trip(left, None)
+        whole = make_summary("whole", start_time=100.0)
+        assert store.save_trip(whole, None)
+        assert store.save_trip(make_summary("again", start_time=100.0), None) is False
+        assert store.save_trip(make_summary("left2", start_time=300.0), None) is False
+        trips = {t.trip: t.status for t in store.list_trips()}
+        assert trips == {"whole": "complete", "left": "abandoned"}
+
+
+def test_memory_store_keeps_the_same_trip_identity(make_summary: Any) -> None:
+    from busenergy.store.memory import MemoryStore
+
+    store = MemoryStore()
+    cut = make_summary("cut", start_time=100.0, status="abandoned", flags="stream_ended")
+    assert store.save_trip(cut, None)
+    assert store.save_trip(make_summary("whole", start_time=100.0), None)
+    assert store.save_trip(make_summary("again", start_time=100.0), None) is False
+    assert [t.trip for t in store.trips] == ["whole"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from busenergy.profiles.profile import RouteProfile
-from busenergy.records import TripSummary
+from busenergy.records import TripSummary, supersedes
 
 
 @dataclass
@@ -31,7 +31,10 @@ class MemoryStore:
     def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool:
         key = (summary.vehicle_id, summary.start_time)  # a trip is its vehicle and departure
         if key in self._seen:
-            return False
+            i = next(i for i, t in enumerate(self.trips) if (t.vehicle_id, t.start_time) == key)
+            if not supersedes(summary, self.trips[i].status, self.trips[i].flags):
+                return False
+            del self.trips[i]
         self._seen.add(key)
         self.trips.append(summary)
         if trip_profile is not None:

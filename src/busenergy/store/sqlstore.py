@@ -22,7 +22,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
 
 from busenergy.errors import ProfileError, StoreError
 from busenergy.profiles.profile import PROFILE_UNITS, RouteProfile
-from busenergy.records import TripSummary, choose_profile
+from busenergy.records import TripSummary, choose_profile, supersedes
 from busenergy.store import codec, connect, migrations, schema
 from busenergy.store.schema import REFERENCE_KINDS
 
@@ -327,7 +327,9 @@ class Store:
 
         The trip profile then counts as pending. Returns False, storing nothing, when a trip
         of the same vehicle and departure time is already stored (the same data seen
-        again). Raises :class:`StoreError` when the trip id is already stored and
+        again), unless the new trip :func:`~busenergy.records.supersedes` the stored one
+        (a trip cut off by the end of its data, now seen whole), which it then replaces.
+        Raises :class:`StoreError` when the trip id is already stored and
         :class:`ProfileError` when the profile does not fit the trip.
         """
         profile_values: dict[str, Any] | None = None
@@ -354,13 +356,18 @@ class Store:
             trip_values[name] = _float_to_db(trip_values[name])
         trip_values["created_at"] = self._clock()
         t = schema.trips
-        same = sa.select(t.c.trip).where(
+        same = sa.select(t.c.trip, t.c.status, t.c.flags).where(
             t.c.vehicle_id == summary.vehicle_id, t.c.start_time == trip_values["start_time"]
         )
         try:
             with self._write(f"save trip {summary.trip}") as conn:
-                if conn.execute(same).first() is not None:
-                    return False
+                stored = conn.execute(same).first()
+                if stored is not None:
+                    if not supersedes(summary, stored.status, stored.flags):
+                        return False
+                    tp = schema.trip_profiles
+                    conn.execute(sa.delete(tp).where(tp.c.trip == stored.trip))
+                    conn.execute(sa.delete(t).where(t.c.trip == stored.trip))
                 conn.execute(sa.insert(t).values(**trip_values))
                 if profile_values is not None:
                     conn.execute(sa.insert(schema.trip_profiles).values(**profile_values))
