@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -21,7 +22,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
 
 from busenergy.errors import ProfileError, StoreError
 from busenergy.profiles.profile import PROFILE_UNITS, RouteProfile
-from busenergy.records import TripSummary, choose_profile
+from busenergy.records import TripSummary, choose_profile, supersedes
 from busenergy.store import codec, connect, migrations, schema
 from busenergy.store.schema import REFERENCE_KINDS
 
@@ -321,11 +322,15 @@ class Store:
             n = int(pk[0])
         return f"{route_id}-{vehicle_id}-{n:06d}"
 
-    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> None:
+    def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool:
         """Store the trip summary and (when given) its trip profile in one transaction.
 
-        The trip profile then counts as pending. Raises :class:`StoreError` when the trip id
-        is already stored and :class:`ProfileError` when the profile does not fit the trip.
+        The trip profile then counts as pending. Returns False, storing nothing, when a trip
+        of the same vehicle and departure time is already stored (the same data seen
+        again), unless the new trip :func:`~busenergy.records.supersedes` the stored one
+        (a trip cut off by the end of its data, now seen whole), which it then replaces.
+        Raises :class:`StoreError` when the trip id is already stored and
+        :class:`ProfileError` when the profile does not fit the trip.
         """
         profile_values: dict[str, Any] | None = None
         if trip_profile is not None:
@@ -350,18 +355,34 @@ class Store:
         for name in _TRIP_FLOAT_FIELDS:
             trip_values[name] = _float_to_db(trip_values[name])
         trip_values["created_at"] = self._clock()
+        t = schema.trips
+        same = sa.select(t.c.trip, t.c.status, t.c.flags).where(
+            t.c.vehicle_id == summary.vehicle_id, t.c.start_time == trip_values["start_time"]
+        )
         try:
             with self._write(f"save trip {summary.trip}") as conn:
-                conn.execute(sa.insert(schema.trips).values(**trip_values))
+                stored = conn.execute(same).first()
+                if stored is not None:
+                    if not supersedes(summary, stored.status, stored.flags):
+                        return False
+                    tp = schema.trip_profiles
+                    conn.execute(sa.delete(tp).where(tp.c.trip == stored.trip))
+                    conn.execute(sa.delete(t).where(t.c.trip == stored.trip))
+                conn.execute(sa.insert(t).values(**trip_values))
                 if profile_values is not None:
                     conn.execute(sa.insert(schema.trip_profiles).values(**profile_values))
         except StoreError as exc:
-            if isinstance(exc.__cause__, IntegrityError) and self._trip_exists(summary.trip):
-                raise StoreError(
-                    f"trip {summary.trip} is already stored in {self._description}; "
-                    "get trip ids from new_trip_id"
-                ) from exc
+            if isinstance(exc.__cause__, IntegrityError):
+                if self._trip_exists(summary.trip):
+                    raise StoreError(
+                        f"trip {summary.trip} is already stored in {self._description}; "
+                        "get trip ids from new_trip_id"
+                    ) from exc
+                with self._read("look up a trip") as conn:
+                    if conn.execute(same).first() is not None:
+                        return False  # another process stored it meanwhile
             raise
+        return True
 
     def _trip_exists(self, trip: str) -> bool:
         with self._read("look up a trip") as conn:
@@ -550,7 +571,7 @@ def _decode_profile(row: sa.Row[Any], route_id: str, kind: str, label: str) -> R
     )
 
 
-def open_store(url_or_path: str, *, clock: Clock | None = None) -> Store:
+def open_store(url_or_path: str, *, clock: Clock | None = None, create: bool = True) -> Store:
     """Open (and create or migrate) the store at ``url_or_path``.
 
     Parameters
@@ -560,14 +581,23 @@ def open_store(url_or_path: str, *, clock: Clock | None = None) -> Store:
         ``sqlite:///PATH`` or ``postgresql://user@host/db`` (driven by psycopg 3).
     clock : callable, optional
         Returns the current time as an aware datetime (default: UTC now).
+    create : bool
+        False for commands that only read: a SQLite file that does not exist is refused
+        (a typo must not leave an empty store behind) instead of created.
 
     Raises
     ------
     StoreError
-        When the store cannot be reached, is not a busenergy store, or is newer than the
-        code; the message says what to do.
+        When the store cannot be reached, is not a busenergy store, is newer than the
+        code, or (``create=False``) does not exist; the message says what to do.
     """
     target = connect.resolve(url_or_path)
+    if not create and target.backend == "sqlite" and not target.in_memory:
+        if not Path(target.description).exists():
+            raise StoreError(
+                f"store {target.description!r} does not exist; check the path, or create "
+                "the store with 'busenergy profile build' or 'busenergy replay'"
+            )
     engine = connect.create_engine(target)
     try:
         migrations.migrate(engine, migrations.MIGRATIONS, description=target.description)

@@ -81,8 +81,12 @@ CHECK_TEXT: dict[str, tuple[str, str, str]] = {
     "aux_ok": ("Auxiliaries", "auxiliary estimate within 20 %", "aux estimate off by > 20 %"),
     "total_ok": ("Total", "total estimate within 20 %", "total estimate off by > 20 %"),
     "reliability_ok": ("Reliability", "reliability above 80 %", "reliability 80 % or less"),
-    "profile_ok": ("RCI profile", "reference profile healthy", "reference profile unhealthy"),
-    "output_ok": ("Output sent", "prediction delivered", "prediction not delivered"),
+    "profile_ok": (
+        "RCI profile",
+        "reference profile healthy, none passed over",
+        "profile missing, unhealthy or a newer one passed over",
+    ),
+    "output_ok": ("Output", "prediction produced, values finite", "no finite prediction"),
 }
 
 #: Most points a profile array is binned to for the page [1].
