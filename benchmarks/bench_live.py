@@ -11,7 +11,9 @@ port and a fresh ``busenergy serve`` process, then:
    sustained samples/s, per wall second and per second of the service's CPU time
    (``psutil``), i.e. per service core;
 2. **real time**: every bus then sends one batch of ten samples per second (10 Hz) for
-   ``--seconds``, all buses on a trip (payloads encoded beforehand); a subscriber on the
+   ``--seconds``, all buses on a trip (payloads encoded beforehand; over NATS and MQTT
+   published without asking for an ack, as a telematics box may, so that one Python
+   process can offer the load; over HTTP posted and acknowledged); a subscriber on the
    transport's prediction output for ``--latency-buses`` of them (NATS
    ``busenergy.predictions.<bus>``, MQTT ``busenergy/predictions/<bus>``, the SSE stream
    filtered by vehicle for HTTP) measures the end-to-end latency from a batch's send to
@@ -343,6 +345,49 @@ async def send_real_time(
     await asyncio.gather(*pending)
 
 
+class FireAndForget:
+    """NATS or MQTT telemetry published without asking for an ack (as a bus's box may send).
+
+    The load generator then costs little per batch, so 2,000 buses at 10 Hz can be offered
+    from one Python process; delivery is still checked by the service's counters.
+    """
+
+    def __init__(self, transport: str, url: str) -> None:
+        self.transport = transport
+        self.url = url
+        self.client = None
+
+    async def open(self) -> None:
+        if self.transport == "nats":
+            import nats
+
+            self.client = await nats.connect(self.url, pending_size=64 * 2**20)
+        else:
+            import aiomqtt
+
+            host, port = self.url.removeprefix("mqtt://").split(":")
+            self.client = aiomqtt.Client(
+                host,
+                int(port),
+                identifier=f"bench-pub-{os.getpid()}",
+                max_queued_outgoing_messages=0,
+            )
+            await self.client.__aenter__()
+
+    async def send(self, kind: str, vid: str, payload: bytes) -> None:
+        if self.transport == "nats":
+            await self.client.publish(f"busenergy.telemetry.{vid}", payload)
+        else:
+            await self.client.publish(f"busenergy/telemetry/{vid}", payload, qos=0)
+
+    async def close(self) -> None:
+        if self.transport == "nats":
+            await self.client.flush()
+            await self.client.drain()
+        else:
+            await self.client.__aexit__(None, None, None)
+
+
 def health(port: int) -> dict:
     import httpx
 
@@ -426,7 +471,14 @@ async def run_transport(transport: str, fleet: Fleet, work: Path, args: argparse
             await asyncio.sleep(1.0)
             cpu0 = sum(ps.cpu_times()[:2])
             t0 = time.perf_counter()
-            await send_real_time(uplink, live, lat, set(sampled))
+            if transport == "http":
+                sender = uplink
+            else:
+                sender = FireAndForget(transport, url)
+                await sender.open()
+            await send_real_time(sender, live, lat, set(sampled))
+            if sender is not uplink:
+                await sender.close()
             wall = time.perf_counter() - t0
             cpu = sum(ps.cpu_times()[:2]) - cpu0
             await asyncio.sleep(1.0)
