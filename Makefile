@@ -66,7 +66,8 @@ bench: install
 bench-live: install
 	bash scripts/services.sh
 	$(BIN)/python benchmarks/bench_live.py --buses 2000 --transports nats
-	$(BIN)/python benchmarks/bench_live.py --buses 300 --transports mqtt,http
+	$(BIN)/python benchmarks/bench_live.py --buses 300 --transports mqtt
+	$(BIN)/python benchmarks/bench_live.py --buses 100 --transports http
 
 # the live system on one machine: service + a published demo fleet (URL printed)
 live: install

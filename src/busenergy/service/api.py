@@ -508,5 +508,3 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
 
     mount_web(app, service)
     return app
-
-
