@@ -256,7 +256,11 @@ async def subscribe(
                 client, "GET", f"{url}/api/stream", params={"vehicle_id": ",".join(vids)}
             ) as source,
         ):
-            async for sse in _until(source.aiter_sse(), stop):
+            # plain iteration: cancelling a pending __anext__ (as a timeout would) ends an
+            # async generator for good; events arrive at 10 Hz, so the stop check is prompt
+            async for sse in source.aiter_sse():
+                if stop.is_set():
+                    break
                 if sse.event == "prediction":
                     wall = time.time()
                     d = json.loads(sse.data)
