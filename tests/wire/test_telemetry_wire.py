@@ -45,7 +45,7 @@ def sample(t: float, **values: float | str) -> Sample:
 
 def test_exact_decimals_are_the_simulators_csv_decimals() -> None:
     # the exact round trip below relies on this: EXACT_DECIMALS is a copy of the simulator's
-    # CSV rounding (busenergy.sim.fleet.CSV_DECIMALS), kept in wire to keep the layers apart
+    # the wire's exact mode is the CSV's rounding (busenergy.telemetry.columns.CSV_DECIMALS)
     assert dict(EXACT_DECIMALS) == {k: v for k, v in CSV_DECIMALS.items() if k != "time"}
     assert CSV_DECIMALS["time"] == 3  # the wire carries whole milliseconds
     assert set(DEFAULT_DECIMALS) == set(CHANNELS) == set(EXACT_DECIMALS)

@@ -33,6 +33,7 @@ from busenergy.sim.service import DayPlan, Timeline, _Builder, _trip_piece, buil
 from busenergy.sim.synthetic import offset_latlon
 from busenergy.sim.vehicles import BusType, get_bus_type
 from busenergy.sim.weather import WeatherModel
+from busenergy.telemetry.columns import CSV_DECIMALS as COLUMN_CSV_DECIMALS
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -76,23 +77,7 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "diverted",
 )
 #: Decimals per column when writing CSV (the frame keeps full precision).
-CSV_DECIMALS: dict[str, int] = {
-    "time": 3,
-    "lat": 7,
-    "lon": 7,
-    "heading": 2,
-    "speed": 4,
-    "distance": 3,
-    "battery_voltage": 4,
-    "battery_current": 4,
-    "drive_voltage": 4,
-    "drive_current": 4,
-    "bellow_front": 2,
-    "bellow_rear": 2,
-    "bellow_middle": 2,
-    "ambient_temperature": 3,
-    "soc": 4,
-}
+CSV_DECIMALS = COLUMN_CSV_DECIMALS
 
 
 @dataclass(frozen=True)

@@ -110,8 +110,32 @@ TEXT_COLUMNS: tuple[str, ...] = tuple(c.name for c in COLUMNS if c.kind == "text
 #: Column by name.
 BY_NAME: Mapping[str, Column] = MappingProxyType({c.name: c for c in COLUMNS})
 
+#: Decimals busenergy writes each telemetry column with (``busenergy simulate``'s CSV):
+#: time to the millisecond, positions to 1e-7 deg, power signals to 1e-4. The wire format's
+#: exact mode (``busenergy.wire.EXACT_DECIMALS``) carries these values bit for bit.
+CSV_DECIMALS: Mapping[str, int] = MappingProxyType(
+    {
+        "time": 3,
+        "lat": 7,
+        "lon": 7,
+        "heading": 2,
+        "speed": 4,
+        "distance": 3,
+        "battery_voltage": 4,
+        "battery_current": 4,
+        "drive_voltage": 4,
+        "drive_current": 4,
+        "bellow_front": 2,
+        "bellow_rear": 2,
+        "bellow_middle": 2,
+        "ambient_temperature": 3,
+        "soc": 4,
+    }
+)
+
 __all__ = [
     "BY_NAME",
+    "CSV_DECIMALS",
     "COLUMNS",
     "COLUMN_KINDS",
     "Column",

@@ -34,6 +34,7 @@ from typing import Final, cast
 from google.protobuf.message import DecodeError
 
 from busenergy.records import SAMPLE_FIELDS, Sample, TelemetryBatch
+from busenergy.telemetry.columns import CSV_DECIMALS
 from busenergy.wire._pb import telemetry_pb2
 from busenergy.wire.errors import WireError
 
@@ -59,25 +60,10 @@ TEXT_COLUMNS: Final[frozenset[str]] = frozenset({"time", "vehicle_id", "route_id
 #: The channels, in contract (and :class:`~busenergy.records.Sample` field) order.
 CHANNELS: Final[tuple[str, ...]] = SAMPLE_FIELDS[3:]
 
-#: Decimals of the simulator's CSV (``busenergy.sim.fleet.CSV_DECIMALS``, without ``time``):
-#: with these every value of such a file round-trips bit-exactly.
+#: Decimals of busenergy's telemetry CSV (:data:`busenergy.telemetry.columns.CSV_DECIMALS`,
+#: without ``time``): with these every value of such a file round-trips bit-exactly.
 EXACT_DECIMALS: Final[Mapping[str, int]] = MappingProxyType(
-    {
-        "lat": 7,
-        "lon": 7,
-        "heading": 2,
-        "speed": 4,
-        "distance": 3,
-        "battery_voltage": 4,
-        "battery_current": 4,
-        "drive_voltage": 4,
-        "drive_current": 4,
-        "bellow_front": 2,
-        "bellow_rear": 2,
-        "bellow_middle": 2,
-        "ambient_temperature": 3,
-        "soc": 4,
-    }
+    {name: CSV_DECIMALS[name] for name in CHANNELS}
 )
 
 #: The encoder's default decimals per channel: what the sensors resolve, coarser than
