@@ -8,17 +8,17 @@ from __future__ import annotations
 
 import csv
 import sys
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from busenergy.errors import BusEnergyError
+from busenergy.console import UsageFailure, err, out
+from busenergy.console import errors as _errors
+from busenergy.console import read_files as _read
 
 app = typer.Typer(
     add_completion=False,
@@ -52,11 +52,6 @@ def _main_options(
     """Energy prediction for battery-electric city buses."""
 
 
-# soft_wrap: messages are never broken into several lines at the terminal width (80 columns
-# when not a terminal), so an error is one line on stderr (CONTRACT.md "Commands").
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
-
 FilesArg = Annotated[list[Path], typer.Argument(help="Telemetry files (CSV or Parquet).")]
 RoutesOpt = Annotated[Path, typer.Option("--routes", help="Routes file (TOML).")]
 StoreOpt = Annotated[str, typer.Option("--store", help="SQLite file or postgresql:// URL.")]
@@ -68,26 +63,6 @@ PowerSamplingOpt = Annotated[
         "interval_mean (the feed's mean over the interval since its previous sample).",
     ),
 ]
-
-
-class UsageFailure(Exception):
-    """Raised inside commands for a one-line error and exit status 2."""
-
-
-@contextmanager
-def _errors() -> Iterator[None]:
-    try:
-        yield
-    except (BusEnergyError, UsageFailure) as exc:
-        err.print(f"busenergy: error: {exc}", markup=False, highlight=False)
-        raise typer.Exit(2) from None
-    except OSError as exc:
-        err.print(
-            f"busenergy: error: {exc.strerror or exc}: {exc.filename or ''}",
-            markup=False,
-            highlight=False,
-        )
-        raise typer.Exit(2) from None
 
 
 def _progress(label: str) -> tuple[Progress, Callable[[int, int], None]]:
@@ -135,17 +110,6 @@ def _check_output(option: str, path: Path | None) -> None:
             f"{option} {path}: directory {path.parent} does not exist; "
             "create it first or give another path"
         )
-
-
-def _read(files: list[Path]) -> Any:
-    from busenergy.telemetry import read_telemetry
-
-    if not files:
-        raise UsageFailure("no telemetry files given")
-    table = read_telemetry(files)
-    for line in table.report.to_lines():
-        err.print(f"  {line}", markup=False, highlight=False)
-    return table
 
 
 @profile_app.command("build")

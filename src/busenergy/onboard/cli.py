@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import asyncio
 import signal
-import sys
-from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from busenergy.errors import BusEnergyError
+from busenergy.console import errors as _errors
 from busenergy.onboard.uplink import OnboardError, Uplink
 
 #: ``--can-interface`` values: a recorded log, or a python-can interface.
@@ -235,19 +234,6 @@ async def _run(agent: Any) -> Any:
                 loop.remove_signal_handler(sig)
             except (NotImplementedError, RuntimeError):
                 pass
-
-
-@contextmanager
-def _errors() -> Iterator[None]:
-    """One line ``busenergy: error: ...`` on stderr and exit 2 (as ``busenergy.cli``)."""
-    try:
-        yield
-    except BusEnergyError as exc:
-        print(f"busenergy: error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    except OSError as exc:
-        print(f"busenergy: error: {exc.strerror or exc}: {exc.filename or ''}", file=sys.stderr)
-        raise typer.Exit(2) from None
 
 
 def onboard_cmd(

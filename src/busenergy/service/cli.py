@@ -120,7 +120,8 @@ def serve_cmd(
     ] = False,
 ) -> None:
     """Run the fleet service: live predictions of every bus over HTTP, SSE and brokers."""
-    from busenergy.cli import UsageFailure, _errors
+    from busenergy.console import UsageFailure
+    from busenergy.console import errors as _errors
 
     with _errors():
         import asyncio

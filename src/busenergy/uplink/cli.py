@@ -51,7 +51,9 @@ def publish_cmd(
     ] = "exact",
 ) -> None:
     """Send telemetry as the buses would: one-second batches per vehicle, in time order."""
-    from busenergy.cli import UsageFailure, _errors, _read, err, out
+    from busenergy.console import UsageFailure, err, out
+    from busenergy.console import errors as _errors
+    from busenergy.console import read_files as _read
 
     with _errors():
         import asyncio
