@@ -36,6 +36,7 @@ from typing import Annotated, Any, Literal
 from fastapi import FastAPI, Header, HTTPException, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response, StreamingResponse
+from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketDisconnect
 
 from busenergy import __version__
@@ -393,6 +394,9 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
             ),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+            # also when the client left before the stream's first byte (the generator's own
+            # clean-up then never runs): the subscription must not linger in the hub
+            background=BackgroundTask(hub.unsubscribe, sub),
         )
 
     # ------------------------------------------------------------ metrics and feeds
