@@ -1,0 +1,82 @@
+"""Battery-only telemetry on a hilly route: live forecast vs pre-trip estimate (issue 8).
+
+    python benchmarks/battery_only.py [--route BT] [--buses 2] [--days 3] [--seed 8]
+                                      [--faults no_drivetrain] [--rates 10,1]
+
+Simulates the route pair (both directions) with the given faults (default: no drive-train
+columns, total battery power only), builds the base profiles from all days but the last,
+replays the last day (with learning) at each rate (10 Hz, and thinned to 1 Hz), and prints
+per direction the pre-trip (offline) error and the end-of-trip forecast error at 10, 25,
+50, 75 and 90 % of the distance, mean and worst trip, against the trip's measured energy.
+``--faults none`` runs the same with drive-train columns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from busenergy.evaluate.guarantee import direction_table, guarantee_study, violations
+from busenergy.sim import FleetConfig, simulate_fleet
+from busenergy.sim.cli import ROUTE_PAIRS, parse_faults, routes_for_geometries
+from busenergy.sim.vehicles import get_bus_type
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--route", default="BT")
+    ap.add_argument("--buses", type=int, default=2)
+    ap.add_argument("--days", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=8)
+    ap.add_argument("--faults", default="no_drivetrain")
+    ap.add_argument("--rates", default="10,1")
+    args = ap.parse_args(argv)
+    pair = ROUTE_PAIRS[args.route]
+    geoms = pair.geometries()
+    cfg = FleetConfig(
+        routes=tuple(geoms.values()),
+        n_buses=args.buses,
+        n_days=args.days,
+        seed=args.seed,
+        weather=pair.weather(args.seed),
+        utc_offset_h=pair.utc_offset_h,
+        faults=parse_faults(args.faults),
+        vehicle_prefix="bus-",
+    )
+    t0 = time.perf_counter()
+    sim = simulate_fleet(cfg)
+    tel = sim.telemetry
+    tel = tel.assign(vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str))
+    last_day = sim.truth["date"].max()
+    train_until = float(sim.truth.loc[sim.truth["date"] == last_day, "start_time"].min()) - 600.0
+    print(
+        f"route {args.route}, faults {args.faults}, {args.buses} buses x {args.days} days "
+        f"(seed {args.seed}); base profiles from the first {args.days - 1} days, "
+        f"evaluated: the last day; simulated in {time.perf_counter() - t0:.0f} s"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        routes = Path(tmp) / "routes.toml"
+        routes_for_geometries(
+            list(geoms.values()), routes, get_bus_type("18m").chassis.unladen_mass_kg, "18m"
+        )
+        for rate in (float(r) for r in args.rates.split(",")):
+            t1 = time.perf_counter()
+            errors, _trips = guarantee_study(
+                tel, str(routes), list(geoms), train_until, f"{tmp}/r{rate:g}.sqlite", rate
+            )
+            table = direction_table(errors)
+            print(f"\n{rate:g} Hz ({time.perf_counter() - t1:.0f} s): error vs measured [%]")
+            cols = ["n", "offline_pct", *[c for c in table.columns if c.startswith("forecast_")]]
+            heads = ["trips", "pre-trip", *[c.split("_")[1] + " %" for c in cols[2:]]]
+            print(f"{'direction':12s} {'stat':5s} " + " ".join(f"{h:>8s}" for h in heads))
+            for (rid, stat), row in table.iterrows():
+                vals = [f"{int(row['n']):8d}", *[f"{row[c]:8.2f}" for c in cols[1:]]]
+                print(f"{rid:12s} {stat:5s} " + " ".join(vals))
+            bad = violations(errors)
+            print("guarantee holds" if not bad else "guarantee fails: " + "; ".join(bad))
+
+
+if __name__ == "__main__":
+    main()
