@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from busenergy.engine import EngineSettings
 from busenergy.evaluate.guarantee import direction_table, guarantee_study, violations
 from busenergy.sim import FleetConfig, simulate_fleet
 from busenergy.sim.cli import ROUTE_PAIRS, parse_faults, routes_for_geometries
@@ -32,6 +33,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=8)
     ap.add_argument("--faults", default="no_drivetrain")
     ap.add_argument("--rates", default="10,1")
+    ap.add_argument(
+        "--half-shares",
+        default="",
+        help="mass,battery_only,aux half-weight shares of EngineSettings (0,0,0: no bound, "
+        "as before issue 8); default: the settings' defaults",
+    )
     args = ap.parse_args(argv)
     pair = ROUTE_PAIRS[args.route]
     geoms = pair.geometries()
@@ -45,6 +52,10 @@ def main(argv: list[str] | None = None) -> None:
         faults=parse_faults(args.faults),
         vehicle_prefix="bus-",
     )
+    settings = EngineSettings()
+    if args.half_shares:
+        hm, hb, ha = (float(v) for v in args.half_shares.split(","))
+        settings = EngineSettings(mass_half_share=hm, battery_only_half_share=hb, aux_half_share=ha)
     t0 = time.perf_counter()
     sim = simulate_fleet(cfg)
     tel = sim.telemetry
@@ -54,7 +65,9 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"route {args.route}, faults {args.faults}, {args.buses} buses x {args.days} days "
         f"(seed {args.seed}); base profiles from the first {args.days - 1} days, "
-        f"evaluated: the last day; simulated in {time.perf_counter() - t0:.0f} s"
+        f"evaluated: the last day; half shares (mass, battery only, aux) "
+        f"{settings.mass_half_share:g}, {settings.battery_only_half_share:g}, "
+        f"{settings.aux_half_share:g}; simulated in {time.perf_counter() - t0:.0f} s"
     )
     with tempfile.TemporaryDirectory() as tmp:
         routes = Path(tmp) / "routes.toml"
@@ -64,7 +77,13 @@ def main(argv: list[str] | None = None) -> None:
         for rate in (float(r) for r in args.rates.split(",")):
             t1 = time.perf_counter()
             errors, _trips = guarantee_study(
-                tel, str(routes), list(geoms), train_until, f"{tmp}/r{rate:g}.sqlite", rate
+                tel,
+                str(routes),
+                list(geoms),
+                train_until,
+                f"{tmp}/r{rate:g}.sqlite",
+                rate,
+                settings,
             )
             table = direction_table(errors)
             print(f"\n{rate:g} Hz ({time.perf_counter() - t1:.0f} s): error vs measured [%]")
