@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -72,6 +73,15 @@ class EngineSettings:
         Instantaneous error limit of the checks (PER-1) [%].
     reliability_limit_pct : float
         Reliability below this fails the reliability check (PER-4) [%].
+    mass_half_share, battery_only_half_share, aux_half_share : float
+        (issue 8) The remainder's corrections (mass with drive-train data, mass on battery
+        power alone, aux gain) move it away from the normative remainder with weight
+        x^2 / (x^2 + h^2), x = the reference energy so far the filter has learned from as a
+        share of the trip's; h is this value: the share at which the evidence weighs as
+        much as the normative estimate. 0 trusts the filters fully (before issue 8). The
+        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz);
+        with drive-train data both are 0 by default: 0.4 / 0.5 helped the 10 % forecast
+        on line 401 but moved ``make demo``'s scenario-1 figures the wrong way [1].
     """
 
     estimator: str = "kalman"
@@ -97,6 +107,9 @@ class EngineSettings:
     check_after_samples: int = 10
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
+    mass_half_share: float = 0.0
+    battery_only_half_share: float = 0.8
+    aux_half_share: float = 0.0
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -132,6 +145,10 @@ class EngineSettings:
             raise InputError("stand_speed_m_s must be below move_speed_m_s")
         if self.update_history_trips < 0:
             raise InputError("update_history_trips must be >= 0")
+        for name in ("mass_half_share", "battery_only_half_share", "aux_half_share"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InputError(f"engine setting {name} must be finite and >= 0, got {value}")
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
 

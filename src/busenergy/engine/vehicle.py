@@ -114,6 +114,8 @@ class _Trip:
         "bridged_s",
         "bridged_j",
         "checks",
+        "mass0_kg",
+        "psi_seen",
     )
 
     def __init__(
@@ -164,6 +166,11 @@ class _Trip:
         """(Re)start the trip at ``anchor`` = (time, distance, e_bat, e_drive, e_aux)."""
         self.t0, self.d0, self.eb0, self.ed0, _ = anchor
         self.mass_kg, self.mass_p = mass
+        self.mass0_kg = self.mass_kg
+        # the largest reference drive integral the mass filter has learned from [kWh/kg]
+        # (the normative mass theta0 is also the prior the remainder's correction is
+        # weighed against)
+        self.psi_seen = 0.0
         self.gain, self.gain_p = gain
         self.n = 0
         self.bridged_s = 0.0
@@ -245,6 +252,9 @@ class VehicleEngine:
         self._record_step_m = settings.record_step_m
         self._record_every_s = settings.record_every_s
         self._mass_after_m = settings.mass_update_after_m
+        self._mass_half = settings.mass_half_share
+        self._battery_half = settings.battery_only_half_share
+        self._aux_half = settings.aux_half_share
         self._check_after = settings.check_after_samples
         self._limit_pct = settings.error_limit_pct
         self._limit_frac = settings.error_limit_pct * 0.01
@@ -394,9 +404,18 @@ class VehicleEngine:
         elif scale <= 0.0:
             scale = 1.0
         m = trip.mass_kg
-        if d >= self._mass_after_m:
+        if d >= self._mass_after_m and (drivetrain or psi_d > trip.psi_seen):
+            # (our call, issue 8) on battery power alone, learn the mass only where the
+            # reference integral (aux included) reaches a new maximum: only motoring
+            # stretches inform the mass. Where it is flat or falling (standing, coasting,
+            # regenerating downhill) y / psi carries no new information, and swings as psi
+            # passes near zero. With drive-train data the source's filter runs on every
+            # sample (gating it there froze the energy-so-far estimate m psi while
+            # regenerating: ``make demo``'s tracking error 0.10 -> 0.48 %).
             m, trip.mass_p = self._drive_step(m, trip.mass_p, psi_d, y_drive, scale)
             trip.mass_kg = m
+            if psi_d > trip.psi_seen:
+                trip.psi_seen = psi_d
         n = trip.gain
         if psi_a > 0.0 and drivetrain:
             n, trip.gain_p = self._aux_step(n, trip.gain_p, psi_a, y_aux, scale)
@@ -417,7 +436,33 @@ class VehicleEngine:
             pace = 0.5
         if progress < 1.0:
             pace = 1.0 + (pace - 1.0) * progress
-        remainder_kwh = meas + m * (trip.psi_tot - psi_d) + n * pace * (aux_tot - aux_ref_d)
+        # --- (our call, issue 8) the remainder moves away from the normative one only as
+        # far as the evidence supports. Each correction is read as a posterior mean with the
+        # normative value as prior (theta0: the unladen mass, gain 1): the cumulative
+        # energies share all their noise, so the samples are not independent observations,
+        # and what the filter knows is about one observation y = psi theta, information
+        # psi^2 / sigma_e^2 against a prior spread sigma_theta. The weight of the corrected
+        # value is then w = psi^2 / (psi^2 + (sigma_e / sigma_theta)^2). In shares of the
+        # trip's reference (x = psi so far / psi of the whole trip), the half-weight share
+        # h = sigma_e / (sigma_theta psi_tot) is the energy-so-far mismatch that no
+        # correction explains (a stop, a signal, minutes of HVAC: a few % of the trip) over
+        # the trip-to-trip spread of the ratio (5-10 %): w = x^2 / (x^2 + h^2). The
+        # settings' *_half_share values hold h (0: trust the filters fully, as before).
+        # The mass weight uses psi_seen, the largest psi the filter has learned from.
+        m_rem = m
+        h = self._mass_half if drivetrain else self._battery_half
+        if h > 0.0 and trip.psi_tot > 0.0:
+            x = trip.psi_seen / trip.psi_tot
+            x *= x
+            m0 = trip.mass0_kg
+            m_rem = m0 + x / (x + h * h) * (m - m0)
+        n_rem = n
+        h = self._aux_half
+        if h > 0.0 and aux_tot > 0.0:
+            x = psi_a / aux_tot
+            x *= x
+            n_rem = 1.0 + x / (x + h * h) * (n - 1.0)
+        remainder_kwh = meas + m_rem * (trip.psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
         projected = remainder_kwh if self._use_remainder else source_kwh
         trip.last_projected_kwh = projected
         # --- error, reliability (SYSTEM.md 7) and checks (SYSTEM.md 9)

@@ -1,0 +1,107 @@
+"""The live forecast is never worse than the pre-trip estimate (issue 8, point 3).
+
+Per direction, on the validation day: the mean end-of-trip forecast error at 10, 25, 50,
+75 and 90 % of the distance is no worse than the mean pre-trip (offline) error, and the
+worst trip's no worse than the worst pre-trip error. Cases: the issue's reproduction
+(BT, hilly, both directions, battery power only, at 10 Hz and thinned to 1 Hz) and the
+simulator's usual days (line 401 with drive-train data), where the 10 % point is still
+open (the strict xfail below). ``benchmarks/battery_only.py`` prints the same tables.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from busenergy.engine import EngineSettings
+from busenergy.errors import InputError
+from busenergy.evaluate.guarantee import direction_table, guarantee_study, violations
+from busenergy.sim import FleetConfig, simulate_fleet
+from busenergy.sim.cli import ROUTE_PAIRS, parse_faults, routes_for_geometries
+
+
+def _simulate(route: str, faults: str, buses: int, days: int, seed: int, tmp):
+    pair = ROUTE_PAIRS[route]
+    geoms = pair.geometries()
+    cfg = FleetConfig(
+        routes=tuple(geoms.values()),
+        n_buses=buses,
+        n_days=days,
+        seed=seed,
+        weather=pair.weather(seed),
+        utc_offset_h=pair.utc_offset_h,
+        faults=parse_faults(faults),
+        vehicle_prefix="bus-",
+    )
+    sim = simulate_fleet(cfg)
+    tel = sim.telemetry
+    tel = tel.assign(vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str))
+    last = sim.truth["date"].max()
+    train_until = float(sim.truth.loc[sim.truth["date"] == last, "start_time"].min()) - 600.0
+    routes = tmp / "routes.toml"
+    routes_for_geometries(list(geoms.values()), routes, 19000.0, "18m")
+    return tel, str(routes), list(geoms), train_until
+
+
+def _study(case, tmp, rate_hz: float, settings: EngineSettings | None = None) -> pd.DataFrame:
+    tel, routes, ids, train_until = case
+    errors, trips = guarantee_study(
+        tel, routes, ids, train_until, str(tmp / f"s{rate_hz:g}.sqlite"), rate_hz, settings
+    )
+    assert (trips["status"] == "complete").all()
+    assert set(errors["route_id"]) == set(ids)  # both directions scored
+    assert errors[[c for c in errors if c.startswith("forecast_")]].notna().all().all()
+    return errors
+
+
+@pytest.fixture(scope="module")
+def bt_battery_only(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bt")
+    return _simulate("BT", "no_drivetrain", 2, 3, 8, tmp), tmp
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 1.0])
+def test_battery_only_hilly_forecast_never_worse_than_pretrip(bt_battery_only, rate_hz):
+    case, tmp = bt_battery_only
+    errors = _study(case, tmp, rate_hz)
+    assert violations(errors) == [], direction_table(errors).to_string()
+
+
+def test_without_the_bound_the_battery_only_forecast_is_worse(bt_battery_only, tmp_path):
+    # the defect of issue 8 (before the fix): the mass filter absorbed every mismatch and
+    # the remainder followed it fully; with the bound switched off the guarantee fails
+    case, _tmp = bt_battery_only
+    unbounded = EngineSettings(battery_only_half_share=0.0)
+    errors = _study(case, tmp_path, 10.0, unbounded)
+    assert violations(errors), direction_table(errors).to_string()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("faults", "rate_hz"), [("no_drivetrain", 10.0), ("no_drivetrain", 1.0)])
+def test_battery_only_guarantee_on_bigger_days(tmp_path, faults, rate_hz):
+    # benchmarks/battery_only.py --buses 3 --days 4 --seed 7
+    case = _simulate("BT", faults, 3, 4, 7, tmp_path)
+    errors = _study(case, tmp_path, rate_hz)
+    assert violations(errors) == [], direction_table(errors).to_string()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="open (issue 8): with drive-train data the 10 % forecast is worse than the "
+    "pre-trip estimate on these days (401-B mean 7.6 vs 5.7 %, as before issue 8); "
+    "EngineSettings(mass_half_share=0.4, aux_half_share=0.5) meets it here but moved "
+    "make demo's scenario-1 figures the wrong way, so it is not the default",
+)
+def test_usual_days_with_drivetrain(tmp_path):
+    # benchmarks/battery_only.py --route 401 --faults none --buses 3 --days 4 --seed 7
+    case = _simulate("401", "none", 3, 4, 7, tmp_path)
+    errors = _study(case, tmp_path, 10.0)
+    assert violations(errors) == [], direction_table(errors).to_string()
+
+
+@pytest.mark.parametrize("name", ["mass_half_share", "battery_only_half_share", "aux_half_share"])
+@pytest.mark.parametrize("value", [-0.1, float("nan")])
+def test_half_shares_are_validated(name, value):
+    with pytest.raises(InputError, match=name):
+        EngineSettings(**{name: value})
