@@ -57,7 +57,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
-    if SELF_CONTAINED and report.skipped:
+    # an expected failure (xfail) is reported as skipped too: it is a known gap written down
+    # in its test, not a test that quietly needs outside data
+    if SELF_CONTAINED and report.skipped and not hasattr(report, "wasxfail"):
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
         _skipped.append(f"{report.nodeid}: {reason}")
 
