@@ -1,6 +1,6 @@
 # busenergy: `make demo` runs the main job on the embedded default (SQLite, no broker);
 # `make test` installs what the tests need, starts the services they use and runs them all,
-# then again in a bare copy of the repository (no ../shared beside it, no test may skip),
+# then again in a bare copy of the repository (no data folder beside it, no test may skip),
 # then builds the wheel and runs it from a fresh virtual environment outside the repository.
 
 PYTHON ?= python3

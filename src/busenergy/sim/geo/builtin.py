@@ -82,8 +82,9 @@ BAYREUTH_WAYPOINTS: tuple[tuple[str, float, float], ...] = (
 
 
 def public_data_dir(data_dir: str | Path | None = None) -> Path:
-    """The public data folder: ``data_dir``, else ``$BUSENERGY_PUBLIC_DATA``, else
-    ``../shared/data/public`` beside the repository; SimulationError lists where it looked.
+    """The public data folder: ``data_dir``, else ``$BUSENERGY_PUBLIC_DATA``, else a
+    ``shared/data/public`` folder beside the repository (the developers' layout);
+    SimulationError lists where it looked.
 
     Only building routes from raw files needs it (the build script, ``data_dir``
     arguments); the built-in routes are package data.
