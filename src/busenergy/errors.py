@@ -9,6 +9,7 @@
      ├── UnknownRouteError (KeyError)     a route id that the routes file does not hold
      ├── ProfileError (ValueError)        a profile that is missing, unhealthy or corrupt
      ├── StoreError (RuntimeError)        the store cannot be opened, migrated or written
+     ├── SnapshotError (ValueError)       an engine snapshot that cannot be restored
      └── SimulationError (ValueError)     a simulator configuration that cannot be run
 
 Bad telemetry *samples* are not exceptions: the engine flags and counts them and goes on.
@@ -47,6 +48,11 @@ class ProfileError(BusEnergyError, ValueError):
 
 class StoreError(BusEnergyError, RuntimeError):
     """The store cannot be opened, migrated or written."""
+
+
+class SnapshotError(BusEnergyError, ValueError):
+    """An engine snapshot that cannot be restored: corrupt, truncated, of an unknown format
+    version, or taken with other settings, routes or profiles than the restoring engine's."""
 
 
 class SimulationError(BusEnergyError, ValueError):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -189,6 +190,80 @@ class _Trip:
         self.rec_d.append(distance_m)
         self.rec_ed.append(drive_j)
         self.rec_ea.append(aux_j)
+
+    # ------------------------------------------------------------------ state (snapshots)
+    def get_state(self) -> dict[str, Any]:
+        """The trip's own fields as plain data (not the recorder, the route or the lookup
+        tables: :mod:`busenergy.engine.snapshot` keeps those by reference and as arrays)."""
+        return {
+            "route": self.route.id,
+            "trip_id": self.trip_id,
+            "profile_kind": self.profile_kind,
+            "t0": self.t0,
+            "d0": self.d0,
+            "eb0": self.eb0,
+            "ed0": self.ed0,
+            "normative_kwh": self.normative_kwh,
+            "mass_kg": self.mass_kg,
+            "mass_p": self.mass_p,
+            "gain": self.gain,
+            "gain_p": self.gain_p,
+            "flags": sorted(self.flags),
+            "n": self.n,
+            "last_projected_kwh": self.last_projected_kwh,
+            "next_rec_d": self.next_rec_d,
+            "next_rec_t": self.next_rec_t,
+            "bridged_s": self.bridged_s,
+            "bridged_j": self.bridged_j,
+            "checks": self.checks,
+            "mass0_kg": self.mass0_kg,
+            "psi_seen": self.psi_seen,
+        }
+
+    def set_state(
+        self,
+        state: dict[str, Any],
+        rec_t: array[float],
+        rec_d: array[float],
+        rec_ed: array[float],
+        rec_ea: array[float],
+    ) -> None:
+        """Inverse of :meth:`get_state` plus the recorder's four float32 arrays.
+
+        Raises KeyError, TypeError or ValueError for a state that is incomplete or whose
+        recorder arrays differ in length.
+        """
+        n_rec = len(rec_t)
+        if n_rec < 1 or len(rec_d) != n_rec or len(rec_ed) != n_rec or len(rec_ea) != n_rec:
+            raise ValueError("the recorder's four arrays must have the same length, >= 1")
+        for rec in (rec_t, rec_d, rec_ed, rec_ea):
+            if rec.typecode != "f":
+                raise ValueError(f"recorder arrays are float32 ('f'), got {rec.typecode!r}")
+        self.trip_id = str(state["trip_id"])
+        self.profile_kind = str(state["profile_kind"])
+        self.t0 = float(state["t0"])
+        self.d0 = float(state["d0"])
+        self.eb0 = float(state["eb0"])
+        self.ed0 = float(state["ed0"])
+        self.normative_kwh = float(state["normative_kwh"])
+        self.mass_kg = float(state["mass_kg"])
+        self.mass_p = float(state["mass_p"])
+        self.gain = float(state["gain"])
+        self.gain_p = float(state["gain_p"])
+        self.flags = {str(f) for f in state["flags"]}
+        self.n = int(state["n"])
+        self.last_projected_kwh = float(state["last_projected_kwh"])
+        self.next_rec_d = float(state["next_rec_d"])
+        self.next_rec_t = float(state["next_rec_t"])
+        self.bridged_s = float(state["bridged_s"])
+        self.bridged_j = float(state["bridged_j"])
+        self.checks = int(state["checks"])
+        self.mass0_kg = float(state["mass0_kg"])
+        self.psi_seen = float(state["psi_seen"])
+        self.rec_t = rec_t
+        self.rec_d = rec_d
+        self.rec_ed = rec_ed
+        self.rec_ea = rec_ea
 
 
 class VehicleEngine:
@@ -768,3 +843,59 @@ class VehicleEngine:
         if self.trip is not None:
             self.trip.flags.add("stream_ended")
             self._end_trip("abandoned", self._snapshot(), include_current=False)
+
+    # ------------------------------------------------------------------ state (snapshots)
+    def get_state(self) -> dict[str, Any]:
+        """The engine's own fields as plain data (the cleaner, the detector, the running
+        trip and the completed trips have their own; :mod:`busenergy.engine.snapshot`)."""
+        return {
+            "vehicle_id": self.vehicle_id,
+            "has_drivetrain": self.has_drivetrain,
+            "scheduled": self._scheduled,
+            "unknown_route_samples": self.unknown_route_samples,
+            "anchor": list(self._anchor),
+            "prev": list(self._prev),
+            "drive_theta0": self._drive_theta0,
+        }
+
+    def set_state(
+        self, state: dict[str, Any], trip: _Trip | None, completed: list[TripSummary]
+    ) -> None:
+        """Inverse of :meth:`get_state`, with the running trip and the completed trips not
+        yet drained. Raises KeyError, TypeError or ValueError for a malformed state."""
+        a = [float(x) for x in state["anchor"]]
+        p = [float(x) for x in state["prev"]]
+        if len(a) != 5 or len(p) != 5:
+            raise ValueError("anchor and prev hold 5 values (time, distance, 3 energies)")
+        theta0 = state["drive_theta0"]
+        self._scheduled = str(state["scheduled"])
+        self.unknown_route_samples = int(state["unknown_route_samples"])
+        self._anchor = (a[0], a[1], a[2], a[3], a[4])
+        self._prev = (p[0], p[1], p[2], p[3], p[4])
+        self._drive_theta0 = None if theta0 is None else float(theta0)
+        self.trip = trip
+        self.completed = completed
+
+    def snapshot(self) -> bytes:
+        """This engine's whole state as bytes (see :mod:`busenergy.engine.snapshot`)."""
+        from busenergy.engine.snapshot import snapshot_engine
+
+        return snapshot_engine(self)
+
+    @staticmethod
+    def restore(
+        data: bytes,
+        routes: RouteSet,
+        profiles: RouteProfiles,
+        learner: Learner | None,
+        settings: EngineSettings,
+        has_drivetrain: bool = True,
+        on_record: Callable[[TripRecord, TripSummary], None] | None = None,
+    ) -> VehicleEngine:
+        """A new engine from :meth:`snapshot`'s bytes
+        (:func:`busenergy.engine.snapshot.restore_engine`)."""
+        from busenergy.engine.snapshot import restore_engine
+
+        return restore_engine(
+            data, routes, profiles, learner, settings, has_drivetrain, on_record=on_record
+        )

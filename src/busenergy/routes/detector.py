@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 from busenergy.routes.config import Route, Zone, heading_difference_deg
 
@@ -296,3 +297,62 @@ class TripDetector:
         self._stop_hits = 0
         self.max_distance_m = math.inf
         self.max_duration_s = math.inf
+
+    # ------------------------------------------------------------------ state (snapshots)
+    def get_state(self) -> dict[str, Any]:
+        """Every field of the detector as plain data, for :mod:`busenergy.engine.snapshot`.
+
+        Routes are named by id (``routes``: the candidates in order; ``route``: the armed
+        or running one, ``""`` for none).
+        """
+        route = self.route
+        return {
+            "routes": [r.id for r in self.routes],
+            "route": "" if route is None else route.id,
+            "stand_speed_m_s": self.stand_speed_m_s,
+            "move_speed_m_s": self.move_speed_m_s,
+            "state": self.state,
+            "start_hits": list(self._start_hits),
+            "stop_hits": self._stop_hits,
+            "prev_in_start": self._prev_in_start,
+            "moving_heading_deg": self._moving_heading_deg,
+            "left_start": self._left_start,
+            "max_distance_m": self.max_distance_m,
+            "max_duration_s": self.max_duration_s,
+            "start_time_s": self.start_time_s,
+            "start_distance_m": self.start_distance_m,
+            "abandon_reason": self.abandon_reason,
+        }
+
+    def set_state(
+        self, state: dict[str, Any], routes: Sequence[Route], route: Route | None
+    ) -> None:
+        """Inverse of :meth:`get_state`, with the routes its ids name (the caller resolves
+        them, so that they are the very objects of the engine's route set).
+
+        Raises KeyError, TypeError or ValueError for a state that is incomplete or
+        inconsistent.
+        """
+        hits = [int(h) for h in state["start_hits"]]
+        if len(hits) != len(routes):
+            raise ValueError(f"{len(hits)} start-zone counts for {len(routes)} routes")
+        code = int(state["state"])
+        if not 0 <= code < len(STATE_NAMES):
+            raise ValueError(f"unknown detector state {code}")
+        if code != IDLE and route is None:
+            raise ValueError(f"detector state {STATE_NAMES[code]} without a route")
+        self.routes = tuple(routes)
+        self.route = route
+        self.stand_speed_m_s = float(state["stand_speed_m_s"])
+        self.move_speed_m_s = float(state["move_speed_m_s"])
+        self.state = code
+        self._start_hits = hits
+        self._stop_hits = int(state["stop_hits"])
+        self._prev_in_start = bool(state["prev_in_start"])
+        self._moving_heading_deg = float(state["moving_heading_deg"])
+        self._left_start = bool(state["left_start"])
+        self.max_distance_m = float(state["max_distance_m"])
+        self.max_duration_s = float(state["max_duration_s"])
+        self.start_time_s = float(state["start_time_s"])
+        self.start_distance_m = float(state["start_distance_m"])
+        self.abandon_reason = str(state["abandon_reason"])

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Any
 
 #: Result codes of :meth:`SampleCleaner.push`.
 ACCEPTED = 0
@@ -78,6 +79,12 @@ class CleaningCounters:
     def samples(self) -> int:
         """Samples pushed: accepted plus dropped (not counted per sample: it is derived)."""
         return self.accepted + self.bad_time + self.duplicate + self.time_backwards
+
+    def set_counts(self, counts: dict[str, Any]) -> None:
+        """Set every counter from ``counts`` (as :meth:`to_dict` gives; ``samples`` is
+        derived and ignored); a missing counter raises KeyError (engine snapshots)."""
+        for f in fields(self):
+            setattr(self, f.name, int(counts[f.name]))
 
     def add(self, other: CleaningCounters) -> None:
         """Add another vehicle's counters into these."""
@@ -369,3 +376,89 @@ class SampleCleaner:
             self.aux_energy_j += aux_energy_j - (self._gap_bat_j - self._gap_drv_j)
         self._gap_bat_j = drive_energy_j + aux_energy_j
         self._gap_drv_j = drive_energy_j
+
+    # ------------------------------------------------------------------ state (snapshots)
+    def get_state(self) -> dict[str, Any]:
+        """Every field of the cleaner as plain data, for :mod:`busenergy.engine.snapshot`.
+
+        Floats are returned as they are (exact), the rate window ``dts`` as a list of
+        floats, the counters as :meth:`CleaningCounters.to_dict` gives them.
+        """
+        return {
+            "has_drivetrain": self.has_drivetrain,
+            "interval_mean": self.interval_mean,
+            "gap_limit_s": self.gap_limit_s,
+            "gap_factor": self.gap_factor,
+            "fast_dt_s": self.fast_dt_s,
+            "odometer_reset_m": self.odometer_reset_m,
+            "counters": self.counters.to_dict(),
+            "time_s": self.time_s,
+            "lat_deg": self.lat_deg,
+            "lon_deg": self.lon_deg,
+            "heading_deg": self.heading_deg,
+            "speed_m_s": self.speed_m_s,
+            "distance_m": self.distance_m,
+            "battery_energy_j": self.battery_energy_j,
+            "drive_energy_j": self.drive_energy_j,
+            "aux_energy_j": self.aux_energy_j,
+            "battery_power_w": self.battery_power_w,
+            "drive_power_w": self.drive_power_w,
+            "dt_s": self.dt_s,
+            "gap_s": self.gap_s,
+            "gap_distance_m": self.gap_distance_m,
+            "odo_offset": self._odo_offset,
+            "t_power": self._t_power,
+            "d_power": self._d_power,
+            "started": self.started,
+            "gap_bat_j": self._gap_bat_j,
+            "gap_drv_j": self._gap_drv_j,
+            "repaired": self.repaired,
+            "typical_dt_s": self.typical_dt_s,
+            "power_ok": self.power_ok,
+            "dts": list(self._dts),
+            "n_dt": self._n_dt,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`get_state`: this cleaner continues exactly where that one was.
+
+        Raises KeyError, TypeError or ValueError for a state that is incomplete or of the
+        wrong shape (the snapshot module turns them into a SnapshotError).
+        """
+        dts = [float(x) for x in state["dts"]]
+        if len(dts) != RATE_WINDOW:
+            raise ValueError(f"rate window of {len(dts)} intervals, expected {RATE_WINDOW}")
+        counters = CleaningCounters()
+        counters.set_counts(state["counters"])
+        self.has_drivetrain = bool(state["has_drivetrain"])
+        self.interval_mean = bool(state["interval_mean"])
+        self.gap_limit_s = float(state["gap_limit_s"])
+        self.gap_factor = float(state["gap_factor"])
+        self.fast_dt_s = float(state["fast_dt_s"])
+        self.odometer_reset_m = float(state["odometer_reset_m"])
+        self.counters = counters
+        self.time_s = float(state["time_s"])
+        self.lat_deg = float(state["lat_deg"])
+        self.lon_deg = float(state["lon_deg"])
+        self.heading_deg = float(state["heading_deg"])
+        self.speed_m_s = float(state["speed_m_s"])
+        self.distance_m = float(state["distance_m"])
+        self.battery_energy_j = float(state["battery_energy_j"])
+        self.drive_energy_j = float(state["drive_energy_j"])
+        self.aux_energy_j = float(state["aux_energy_j"])
+        self.battery_power_w = float(state["battery_power_w"])
+        self.drive_power_w = float(state["drive_power_w"])
+        self.dt_s = float(state["dt_s"])
+        self.gap_s = float(state["gap_s"])
+        self.gap_distance_m = float(state["gap_distance_m"])
+        self._odo_offset = float(state["odo_offset"])
+        self._t_power = float(state["t_power"])
+        self._d_power = float(state["d_power"])
+        self.started = bool(state["started"])
+        self._gap_bat_j = float(state["gap_bat_j"])
+        self._gap_drv_j = float(state["gap_drv_j"])
+        self.repaired = bool(state["repaired"])
+        self.typical_dt_s = float(state["typical_dt_s"])
+        self.power_ok = bool(state["power_ok"])
+        self._dts = dts
+        self._n_dt = int(state["n_dt"])

@@ -1,0 +1,401 @@
+"""Engine snapshots: a restored engine goes on to the very numbers of one never stopped.
+
+Run A feeds a vehicle's day straight through one engine; run B cuts it at random points
+(mid-trip, at departure and arrival, around a gap, between trips), snapshots the engine,
+restores it into a new engine with a fresh profile cache and learner over the same store,
+and goes on. Every prediction, trip summary, stored trip and profile must be equal bit
+for bit, and so must the final snapshots.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import math
+import struct
+import zlib
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from busenergy.engine import EngineSettings, build_profile
+from busenergy.engine.fleet import iter_samples
+from busenergy.engine.learning import Learner, RouteProfiles
+from busenergy.engine.snapshot import (
+    FORMAT_VERSION,
+    profile_digest,
+    restore_engine,
+    snapshot_engine,
+    snapshot_info,
+)
+from busenergy.engine.vehicle import VehicleEngine
+from busenergy.errors import SnapshotError
+from busenergy.routes import RouteSet
+from busenergy.routes.detector import TripDetector
+from busenergy.store.memory import MemoryStore
+from busenergy.telemetry.cleaning import SampleCleaner
+from busenergy.telemetry.readers import table_from_frame
+from tests.synth import make_day, route_set
+
+VEHICLE = "snap-bus"
+
+
+# ---------------------------------------------------------------------- bitwise equality
+def bits(x: Any) -> Any:
+    """A value with every float replaced by its 8 bytes (any NaN as one token)."""
+    if isinstance(x, float):
+        return "nan" if x != x else struct.pack("<d", x)
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return tuple(bits(v) for v in dataclasses.astuple(x))
+    if isinstance(x, tuple | list):
+        return tuple(bits(v) for v in x)
+    if isinstance(x, dict):
+        return {k: bits(v) for k, v in x.items()}
+    if isinstance(x, np.ndarray):
+        return x.dtype.str, x.tobytes()
+    return x
+
+
+def store_bits(store: MemoryStore) -> Any:
+    profiles = {k: bits(p.to_dict()) for k, p in sorted(store.profiles.items())}
+    pending = {k: [(t, bits(p.to_dict())) for t, p in v] for k, v in sorted(store.pending.items())}
+    return bits(store.trips), profiles, pending, store._counter
+
+
+# ---------------------------------------------------------------------- cases
+@dataclasses.dataclass
+class Case:
+    samples: list[tuple[Any, ...]]
+    routes: RouteSet
+    base: MemoryStore
+    settings: EngineSettings
+    has_drivetrain: bool
+    events: dict[str, list[int]]
+    # run A, never interrupted
+    predictions: list[Any]
+    store: Any
+    summaries: Any
+    final: bytes
+
+
+def engine_on(store: MemoryStore, case: Case) -> tuple[RouteProfiles, Learner]:
+    s = case.settings
+    profiles = RouteProfiles(store, use_updated=s.learning)
+    learner = Learner(store, profiles, learning=s.learning, history_trips=s.update_history_trips)
+    return profiles, learner
+
+
+def feed(engine: VehicleEngine, samples: list[tuple[Any, ...]]) -> list[Any]:
+    out = []
+    for _vid, rid, t, lat, lon, hdg, v, odo, vb, ib, vd, idr in samples:
+        out.append(engine.step(t, lat, lon, hdg, v, odo, vb, ib, vd, idr, rid))
+    return out
+
+
+@functools.cache
+def case(rate_hz: int, drivetrain: bool, faults: bool, learning: bool, profiles: str) -> Case:
+    """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
+    day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
+    routes = route_set()
+    base = MemoryStore()
+    if profiles == "base":
+        for rid in ("T-A", "T-B"):
+            build_profile(table_from_frame(day), routes, rid, base)
+    frame = day
+    if faults:
+        rng = np.random.default_rng(11)
+        frame = day.copy()
+        n = len(frame)
+        frame.loc[rng.choice(n, n // 40, replace=False), ["lat", "lon"]] = np.nan
+        frame.loc[rng.choice(n, n // 60, replace=False), "battery_current"] = np.nan
+        first = day.attrs["truth"][0]["start_time"]
+        gap = (frame["time"] > first + 100.0) & (frame["time"] < first + 160.0)
+        frame = frame[~gap]
+        frame = pd.concat([frame, frame.iloc[500:520]]).sort_values("time", kind="stable")
+    if not drivetrain:
+        frame = frame.assign(drive_voltage=np.nan, drive_current=np.nan)
+    samples = list(iter_samples(table_from_frame(frame)))
+    s = EngineSettings(learning=learning)
+    c = Case(samples, routes, base, s, drivetrain, {}, [], None, None, b"")
+    store = copy.deepcopy(base)
+    prof, learner = engine_on(store, c)
+    eng = VehicleEngine(VEHICLE, routes, prof, learner, s, drivetrain)
+    events: dict[str, list[int]] = {"departure": [], "arrival": [], "gap": []}
+    running = False
+    for i, sample in enumerate(samples):
+        c.predictions.extend(feed(eng, [sample]))
+        if (eng.trip is not None) != running:
+            running = not running
+            events["departure" if running else "arrival"].append(i)
+        if eng.cleaner.gap_s > 0.0:
+            events["gap"].append(i)
+    eng.finish()
+    c.events = events
+    c.store = store_bits(store)
+    c.summaries = bits(eng.completed)
+    c.final = snapshot_engine(eng)
+    return c
+
+
+CASES = [
+    (10, True, False, True, "base"),  # 10 Hz, learning on
+    (10, True, True, False, "base"),  # faults: NaN GPS and power, duplicates, a 60 s gap
+    (1, True, False, True, "base"),  # 1 Hz
+    (10, False, False, True, "base"),  # battery power alone
+    (1, False, True, True, "base"),  # battery alone at 1 Hz with faults
+    (10, True, False, True, "none"),  # learning from scratch: recorded trips, then updated
+]
+
+
+def run_with_cuts(c: Case, cuts: list[int], embed: bool, compress: bool) -> None:
+    """Run B: cut at each index, snapshot, restore into a new engine, go on; compare."""
+    store = copy.deepcopy(c.base)
+    prof, learner = engine_on(store, c)
+    eng = VehicleEngine(VEHICLE, c.routes, prof, learner, c.settings, c.has_drivetrain)
+    out: list[Any] = []
+    at = 0
+    for cut in cuts:
+        out.extend(feed(eng, c.samples[at:cut]))
+        at = cut
+        data = snapshot_engine(eng, embed_profile=embed, compress=compress)
+        info = snapshot_info(data)
+        assert info.vehicle_id == VEHICLE and info.size_bytes == len(data)
+        assert info.samples == eng.cleaner.counters.samples
+        prof, learner = engine_on(store, c)  # a fresh cache over the same store state
+        eng = restore_engine(data, c.routes, prof, learner, c.settings, c.has_drivetrain)
+        # the restored engine's own snapshot is the same bytes
+        assert snapshot_engine(eng, embed_profile=embed, compress=compress) == data
+    out.extend(feed(eng, c.samples[at:]))
+    eng.finish()
+    assert len(out) == len(c.predictions)
+    for i, (a, b) in enumerate(zip(c.predictions, out, strict=True)):
+        assert bits(a) == bits(b), f"prediction {i} differs after cuts {cuts}"
+    assert bits(eng.completed) == c.summaries
+    assert store_bits(store) == c.store
+    assert snapshot_engine(eng) == c.final
+
+
+def cut_points(c: Case) -> st.SearchStrategy[list[int]]:
+    n = len(c.samples)
+    special = sorted({i for idx in c.events.values() for i in idx})
+    near = st.tuples(st.sampled_from(special), st.integers(-2, 2)).map(
+        lambda p: min(max(p[0] + p[1], 0), n)
+    )
+    one = st.one_of(st.integers(0, n), near)
+    return st.lists(one, min_size=1, max_size=3).map(lambda xs: sorted(set(xs)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    key=st.sampled_from(CASES),
+    data=st.data(),
+    embed=st.booleans(),
+    compress=st.booleans(),
+)
+def test_restored_engine_goes_on_to_the_same_numbers(key, data, embed, compress):
+    c = case(*key)
+    cuts = data.draw(cut_points(c), label="cuts")
+    run_with_cuts(c, cuts, embed, compress)
+
+
+@pytest.mark.parametrize("key", CASES)
+@pytest.mark.parametrize("event", ["departure", "arrival", "gap"])
+def test_cut_exactly_at_each_event(key, event):
+    c = case(*key)
+    found = c.events[event]
+    if event == "gap" and not key[2]:
+        assert found == []  # no gap in clean data
+        return
+    assert found, f"the case has no {event}"
+    # just before the event's sample, and just after it
+    run_with_cuts(c, [found[0], found[0] + 1, found[-1] + 1], embed=False, compress=True)
+
+
+def test_cases_cover_what_they_claim():
+    c = case(10, True, False, True, "base")
+    assert len(c.events["departure"]) == 5 and len(c.events["arrival"]) == 5
+    assert c.events["gap"] == []
+    assert case(10, True, True, False, "base").events["gap"]
+    assert case(1, False, True, True, "base").events["gap"]
+    scratch = case(10, True, False, True, "none")
+    final = restore_engine(
+        scratch.final,
+        scratch.routes,
+        RouteProfiles(MemoryStore()),
+        None,
+        scratch.settings,
+        True,
+    )
+    profiles = [s.profile for s in final.completed]
+    assert profiles[:4] == ["none"] * 4 and profiles[4] == "updated"
+    battery = restore_engine(
+        case(10, False, False, True, "base").final,
+        c.routes,
+        RouteProfiles(MemoryStore()),
+        None,
+        c.settings,
+        False,
+    )
+    assert all("battery_only" in s.flags for s in battery.completed)
+
+
+# ---------------------------------------------------------------------- mid-trip helpers
+def mid_trip(key: tuple[Any, ...] = CASES[0]) -> tuple[Case, VehicleEngine, MemoryStore, int]:
+    """Run B's engine stopped half-way through the first trip."""
+    c = case(*key)
+    cut = (c.events["departure"][0] + c.events["arrival"][0]) // 2
+    store = copy.deepcopy(c.base)
+    prof, learner = engine_on(store, c)
+    eng = VehicleEngine(VEHICLE, c.routes, prof, learner, c.settings, c.has_drivetrain)
+    feed(eng, c.samples[:cut])
+    assert eng.trip is not None and eng.trip.lookup is not None
+    return c, eng, store, cut
+
+
+def test_components_round_trip():
+    c, eng, _, _ = mid_trip()
+    cleaner = SampleCleaner()
+    cleaner.set_state(eng.cleaner.get_state())
+    assert bits(cleaner.get_state()) == bits(eng.cleaner.get_state())
+    assert cleaner.counters == eng.cleaner.counters
+    detector = TripDetector(())
+    state = eng.detector.get_state()
+    route = c.routes.get(state["route"])
+    detector.set_state(state, eng.detector.routes, route)
+    assert bits(detector.get_state()) == bits(state)
+    trip = eng.trip
+    assert trip is not None
+    restored = restore_engine(
+        snapshot_engine(eng), c.routes, RouteProfiles(c.base), None, c.settings, True
+    )
+    assert restored.trip is not None and restored.trip is not trip
+    assert bits(restored.trip.get_state()) == bits(trip.get_state())
+    for name in ("rec_t", "rec_d", "rec_ed", "rec_ea"):
+        assert getattr(restored.trip, name) == getattr(trip, name)
+        assert len(getattr(trip, name)) > 10
+    assert restored.trip.lookup is trip.lookup or profile_digest(
+        restored.trip.lookup
+    ) == profile_digest(trip.lookup)
+    assert bits(restored.get_state()) == bits(eng.get_state())
+
+
+def test_idle_engine_round_trips():
+    c = case(*CASES[0])
+    eng = VehicleEngine(VEHICLE, c.routes, RouteProfiles(c.base), None, c.settings)
+    data = eng.snapshot()
+    back = VehicleEngine.restore(data, c.routes, RouteProfiles(c.base), None, c.settings)
+    assert back.snapshot() == data
+    assert back.trip is None and back.completed == []
+    info = snapshot_info(data)
+    assert math.isnan(info.time_s) and info.samples == 0 and info.trip_id == ""
+
+
+def test_a_newer_profile_in_the_store_is_not_used_by_the_running_trip():
+    c, eng, store, cut = mid_trip((10, True, False, False, "base"))
+    trip = eng.trip
+    assert trip is not None and trip.lookup is not None
+    old = trip.lookup
+    plain = snapshot_engine(eng)
+    carried = snapshot_engine(eng, embed_profile=True)
+    assert len(carried) > len(plain)
+    # the store gets a newer base profile of the route (another worker rebuilt it)
+    other = MemoryStore()
+    build_profile(
+        table_from_frame(make_day(VEHICLE, n_trips=3, seed=99, aux_w=12000.0)),
+        c.routes,
+        trip.route.id,
+        other,
+    )
+    newer = other.load_profile(trip.route.id, "base")
+    store.save_profile(newer)
+    assert profile_digest(newer.lookup()) != profile_digest(old)
+    with pytest.raises(SnapshotError, match="profile_source|embed_profile"):
+        restore_engine(plain, c.routes, RouteProfiles(store), None, c.settings, True)
+    end = c.events["arrival"][0] + 1
+
+    def source(route_id: str, kind: str, digest: str):
+        return (
+            old
+            if (route_id, kind, digest) == (trip.route.id, "base", profile_digest(old))
+            else None
+        )
+
+    for data, kwargs in ((plain, {"profile_source": source}), (carried, {})):
+        back = restore_engine(
+            data, c.routes, RouteProfiles(store), None, c.settings, True, **kwargs
+        )
+        assert back.trip is not None
+        assert profile_digest(back.trip.lookup) == profile_digest(old)
+        out = feed(back, c.samples[cut:end])
+        for a, b in zip(c.predictions[cut:end], out, strict=True):
+            assert bits(a) == bits(b)
+        assert bits(back.completed[-1]) == c.summaries[0]
+
+
+@functools.cache
+def mid() -> tuple[Case, VehicleEngine, MemoryStore, int]:
+    """:func:`mid_trip` once per session (read only)."""
+    return mid_trip()
+
+
+# ---------------------------------------------------------------------- bad bytes
+def test_bad_bytes_raise_a_clear_error():
+    c, eng, _, _ = mid_trip()
+    data = snapshot_engine(eng)
+
+    def restore(b: bytes, **kw: Any) -> VehicleEngine:
+        args = dict(routes=c.routes, settings=c.settings, has_drivetrain=True)
+        args.update(kw)
+        return restore_engine(b, profiles=RouteProfiles(c.base), learner=None, **args)
+
+    with pytest.raises(SnapshotError, match="magic"):
+        restore(b"not a snapshot at all")
+    with pytest.raises(SnapshotError, match="bytes"):
+        restore("text")  # type: ignore[arg-type]
+    newer = bytearray(data)
+    struct.pack_into("<H", newer, 4, FORMAT_VERSION + 1)
+    with pytest.raises(SnapshotError, match=f"format version {FORMAT_VERSION + 1}"):
+        restore(bytes(newer))
+    with pytest.raises(SnapshotError, match="truncated"):
+        restore(data[:-1])
+    with pytest.raises(SnapshotError, match="other engine settings"):
+        restore(data, settings=dataclasses.replace(c.settings, record_step_m=20.0))
+    with pytest.raises(SnapshotError, match="has_drivetrain"):
+        restore(data, has_drivetrain=False)
+    with pytest.raises(SnapshotError, match="unknown route"):
+        restore(data, routes=RouteSet(c.routes.routes[1:]))
+    moved = route_set(length_m=3100.0)
+    with pytest.raises(SnapshotError, match="differ"):
+        restore(data, routes=moved)
+    # a body that passes its CRC but is not a valid state (a foreign writer's bug)
+    body = b"\x02\x00\x00\x00{}"
+
+    forged = struct.pack("<4sHHII", b"BESN", FORMAT_VERSION, 0, len(body), zlib.crc32(body))
+    with pytest.raises(SnapshotError, match="malformed|cannot be restored"):
+        restore(forged + body)
+
+
+@settings(max_examples=150, deadline=None)
+@given(pos=st.integers(0, 10**9), xor=st.integers(1, 255), compress=st.booleans())
+def test_any_corrupted_byte_is_refused(pos, xor, compress):
+    c, eng, _, _ = mid()
+    data = bytearray(snapshot_engine(eng, compress=compress))
+    data[pos % len(data)] ^= xor
+    with pytest.raises(SnapshotError):
+        restore_engine(bytes(data), c.routes, RouteProfiles(c.base), None, c.settings, True)
+
+
+@settings(max_examples=60, deadline=None)
+@given(cut=st.integers(0, 10**9))
+def test_any_truncation_is_refused(cut):
+    c, eng, _, _ = mid()
+    data = snapshot_engine(eng)
+    with pytest.raises(SnapshotError):
+        restore_engine(
+            data[: cut % len(data)], c.routes, RouteProfiles(c.base), None, c.settings, True
+        )
