@@ -40,6 +40,7 @@ returned.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import struct
@@ -50,6 +51,8 @@ from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from busenergy.engine.learning import Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
@@ -135,15 +138,28 @@ def _forget(key: int) -> Callable[[weakref.ref[ProfileLookup]], None]:
     return forget
 
 
+@functools.lru_cache(maxsize=64)
 def settings_digest(settings: EngineSettings) -> str:
     """SHA-256 (hex, first 16 bytes) of the settings, as a snapshot records them."""
     text = json.dumps(settings.to_dict(), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
+_route_digests: dict[tuple[int, ...], tuple[list[Route], str]] = {}
+
+
 def _routes_digest(routes: list[Route]) -> str:
+    """SHA-256 (hex, first 16 bytes) of these routes' definitions (cached per objects)."""
+    key = tuple(id(r) for r in routes)
+    hit = _route_digests.get(key)
+    if hit is not None:
+        return hit[1]
     text = json.dumps([r.to_dict() for r in routes], sort_keys=True, default=repr)
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    digest = hashlib.sha256(text.encode()).hexdigest()[:32]
+    if len(_route_digests) >= 1024:
+        _route_digests.clear()
+    _route_digests[key] = (routes, digest)  # holding the routes keeps their ids unique
+    return digest
 
 
 def _lookup_tables(lookup: ProfileLookup) -> tuple[list[float], ...]:
@@ -160,6 +176,37 @@ def _array_bytes(a: array[float]) -> bytes:
         a = array(a.typecode, a)
         a.byteswap()
     return a.tobytes()
+
+
+def _encode(a: array[float], encoding: str) -> bytes:
+    """An array's bytes: ``raw`` (little-endian) or ``xs`` (each value's bits XORed with
+    the previous value's, then the bytes grouped by significance: slowly changing series
+    become long runs of equal bytes that zlib packs well; exact and reversible)."""
+    raw = _array_bytes(a)
+    if encoding == "raw":
+        return raw
+    size = _ITEM_SIZE[a.typecode]
+    bits = np.frombuffer(raw, dtype=f"<u{size}")
+    x = bits.copy()
+    x[1:] ^= bits[:-1]
+    return x.view(np.uint8).reshape(-1, size).T.tobytes()
+
+
+def _decode(raw: bytes, typecode: str, encoding: str) -> array[float]:
+    """Inverse of :func:`_encode`."""
+    if encoding == "xs":
+        size = _ITEM_SIZE[typecode]
+        x = np.frombuffer(raw, dtype=np.uint8).reshape(size, -1).T.copy().view(f"<u{size}")
+        raw = np.bitwise_xor.accumulate(x.ravel()).astype(f"<u{size}").tobytes()
+    elif encoding != "raw":
+        raise ValueError(f"unknown array encoding {encoding!r}")
+    if typecode not in _ITEM_SIZE:
+        raise ValueError(f"unknown array type {typecode!r}")
+    a: array[float] = array(typecode)
+    a.frombytes(raw)
+    if _BIG_ENDIAN:
+        a.byteswap()
+    return a
 
 
 # ---------------------------------------------------------------------- snapshot
@@ -184,6 +231,7 @@ def snapshot_engine(
         The snapshot [B].
     """
     blobs: list[tuple[str, array[float]]] = []
+    encoding = "xs" if compress else "raw"
     cleaner = engine.cleaner.get_state()
     blobs.append(("cleaner.dts", array("d", cleaner.pop("dts"))))
     detector = engine.detector.get_state()
@@ -215,15 +263,15 @@ def snapshot_engine(
         "trip": trip_state,
         "profile_tables": profile_tables,
         "completed": [s.to_dict() for s in engine.completed],
-        "blobs": [[name, a.typecode, len(a)] for name, a in blobs],
+        "blobs": [[name, a.typecode, len(a), encoding] for name, a in blobs],
     }
     head = json.dumps(header, separators=(",", ":")).encode()
     parts = [_U32.pack(len(head)), head]
-    parts.extend(_array_bytes(a) for _, a in blobs)
+    parts.extend(_encode(a, encoding) for _, a in blobs)
     body = b"".join(parts)
     flags = 0
     if compress:
-        body = zlib.compress(body, 6)
+        body = zlib.compress(body, 1)
         flags |= FLAG_ZLIB
     return _PREFIX.pack(MAGIC, FORMAT_VERSION, flags, len(body), zlib.crc32(body)) + body
 
@@ -267,15 +315,11 @@ def _open(data: bytes) -> tuple[dict[str, Any], dict[str, array[float]]]:
             raise ValueError("header is not a JSON object")
         pos = 4 + n_head
         blobs: dict[str, array[float]] = {}
-        for name, typecode, count in header["blobs"]:
+        for name, typecode, count, encoding in header["blobs"]:
             size = _ITEM_SIZE[typecode] * int(count)
             if pos + size > len(body):
                 raise ValueError(f"blob {name} runs past the end")
-            a = array(typecode)
-            a.frombytes(body[pos : pos + size])
-            if _BIG_ENDIAN:
-                a.byteswap()
-            blobs[str(name)] = a
+            blobs[str(name)] = _decode(body[pos : pos + size], typecode, str(encoding))
             pos += size
         if pos != len(body):
             raise ValueError(f"{len(body) - pos} bytes after the last blob")
