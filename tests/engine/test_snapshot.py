@@ -284,6 +284,23 @@ def test_components_round_trip():
     assert bits(restored.get_state()) == bits(eng.get_state())
 
 
+def test_taking_snapshots_changes_nothing():
+    # the old owner may checkpoint after every batch and go on: its numbers stay the same
+    c = case(*CASES[1])
+    store = copy.deepcopy(c.base)
+    prof, learner = engine_on(store, c)
+    eng = VehicleEngine(VEHICLE, c.routes, prof, learner, c.settings, c.has_drivetrain)
+    out: list[Any] = []
+    for at in range(0, len(c.samples), 997):
+        snapshot_engine(eng)
+        snapshot_engine(eng, embed_profile=True, compress=False)
+        out.extend(feed(eng, c.samples[at : at + 997]))
+    eng.finish()
+    assert bits(out) == bits(c.predictions)
+    assert store_bits(store) == c.store
+    assert snapshot_engine(eng) == c.final
+
+
 def test_idle_engine_round_trips():
     c = case(*CASES[0])
     eng = VehicleEngine(VEHICLE, c.routes, RouteProfiles(c.base), None, c.settings)

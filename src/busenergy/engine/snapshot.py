@@ -20,9 +20,13 @@ Format (our call; an explicit schema, no pickle), all numbers little-endian::
 
 The body (after decompression) is a 4-byte header length, the header (UTF-8 JSON: every
 scalar of the state, floats written with ``repr`` and so exact, NaN and infinities
-included) and then the arrays the header's ``blobs`` lists, back to back: the recorder's
-four float32 arrays, the cleaner's rate window (float64) and, only when asked for, the
-running trip's profile tables (float64).
+included) and then the arrays the header's ``blobs`` lists (name, type ``f`` float32 or
+``d`` float64, count, encoding), back to back: the recorder's four float32 arrays, the
+cleaner's rate window and, only when asked for, the running trip's profile tables.
+Encoding ``raw`` is the values' little-endian bytes; ``xs`` (used with compression) XORs
+each value's bits with the previous value's and groups the bytes by significance, which
+turns the recorder's slowly growing series into runs zlib packs well (exact, reversible).
+A format change that an older reader would misread gets a new FORMAT_VERSION.
 
 **Profiles.** The running trip's profile is named by route, kind and the SHA-256 of its
 lookup tables (:func:`profile_digest`), not copied: a restored trip must use the *same*
@@ -98,7 +102,7 @@ class SnapshotInfo:
     completed_trips : int
         Completed trips not yet drained [1].
     size_bytes : int
-        Length of the snapshot [B].
+        Length of the snapshot [bytes].
     """
 
     format_version: int
@@ -228,7 +232,7 @@ def snapshot_engine(
     Returns
     -------
     bytes
-        The snapshot [B].
+        The snapshot [bytes].
     """
     blobs: list[tuple[str, array[float]]] = []
     encoding = "xs" if compress else "raw"
