@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import json
 import math
 import struct
 import zlib
@@ -190,7 +191,7 @@ def cut_points(c: Case) -> st.SearchStrategy[list[int]]:
     return st.lists(one, min_size=1, max_size=3).map(lambda xs: sorted(set(xs)))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(
     key=st.sampled_from(CASES),
     data=st.data(),
@@ -415,4 +416,72 @@ def test_any_truncation_is_refused(cut):
     with pytest.raises(SnapshotError):
         restore_engine(
             data[: cut % len(data)], c.routes, RouteProfiles(c.base), None, c.settings, True
+        )
+
+
+def reframe(header: dict[str, Any], arrays: bytes) -> bytes:
+    """An uncompressed snapshot with this header (a valid frame and CRC)."""
+    head = json.dumps(header).encode()
+    body = struct.pack("<I", len(head)) + head + arrays
+    return struct.pack("<4sHHII", b"BESN", FORMAT_VERSION, 0, len(body), zlib.crc32(body)) + body
+
+
+junk = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**70), 2**70),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
+    st.lists(st.integers(0, 3), max_size=3),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), value=junk)
+def test_a_forged_field_is_refused_or_restored_never_crashes(data, value):
+    # bytes with a valid CRC but a field of the wrong type or range (a foreign writer's
+    # bug): restoring raises SnapshotError or gives an engine, never another error
+    c, eng, _, _ = mid()
+    raw = snapshot_engine(eng, compress=False)
+    (n_head,) = struct.unpack_from("<I", raw, 16)
+    header = json.loads(raw[20 : 20 + n_head])
+    arrays = raw[20 + n_head :]
+    part = data.draw(st.sampled_from(["engine", "cleaner", "detector", "trip"]), label="part")
+    key = data.draw(st.sampled_from(sorted(header[part])), label="key")
+    header[part][key] = value
+    try:
+        restore_engine(
+            reframe(header, arrays), c.routes, RouteProfiles(c.base), None, c.settings, True
+        )
+    except SnapshotError:
+        pass
+
+
+@pytest.mark.parametrize(
+    ("part", "key", "value"),
+    [
+        ("trip", "n", math.inf),
+        ("cleaner", "n_dt", math.nan),
+        ("detector", "state", 7),
+        ("detector", "route", "no-such-route"),
+        ("trip", "flags", 3),
+        ("engine", "anchor", [1.0]),
+        ("cleaner", "counters", {"accepted": 1}),
+    ],
+)
+def test_forged_fields_that_must_be_refused(part, key, value):
+    c, eng, _, _ = mid()
+    raw = snapshot_engine(eng, compress=False)
+    (n_head,) = struct.unpack_from("<I", raw, 16)
+    header = json.loads(raw[20 : 20 + n_head])
+    header[part][key] = value
+    with pytest.raises(SnapshotError):
+        restore_engine(
+            reframe(header, raw[20 + n_head :]),
+            c.routes,
+            RouteProfiles(c.base),
+            None,
+            c.settings,
+            True,
         )

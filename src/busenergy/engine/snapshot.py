@@ -327,7 +327,7 @@ def _open(data: bytes) -> tuple[dict[str, Any], dict[str, array[float]]]:
             pos += size
         if pos != len(body):
             raise ValueError(f"{len(body) - pos} bytes after the last blob")
-    except (ValueError, KeyError, TypeError, struct.error, zlib.error) as exc:
+    except (ValueError, KeyError, TypeError, OverflowError, struct.error, zlib.error) as exc:
         raise SnapshotError(f"engine snapshot malformed ({exc}); it cannot be restored") from None
     return header, blobs
 
@@ -422,7 +422,7 @@ def restore_engine(
         )
     except SnapshotError:
         raise
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
         # UnknownRouteError is a KeyError, InputError a ValueError
         text = str(exc) if isinstance(exc, BusEnergyError) else f"{type(exc).__name__}: {exc}"
         raise SnapshotError(f"engine snapshot cannot be restored: {text}") from None
