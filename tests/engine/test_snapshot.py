@@ -311,6 +311,11 @@ def test_idle_engine_round_trips():
     assert back.trip is None and back.completed == []
     info = snapshot_info(data)
     assert math.isnan(info.time_s) and info.samples == 0 and info.trip_id == ""
+    assert info.meta == {} and info.has_drivetrain
+    # the caller's own data rides along (a checkpoint's stream position)
+    meta = {"stream_seq": 12345, "boot": "b-1"}
+    info = snapshot_info(snapshot_engine(back, meta=meta))
+    assert info.meta == meta
 
 
 def test_a_newer_profile_in_the_store_is_not_used_by_the_running_trip():

@@ -53,7 +53,7 @@ import weakref
 import zlib
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -103,6 +103,11 @@ class SnapshotInfo:
         Completed trips not yet drained [1].
     size_bytes : int
         Length of the snapshot [bytes].
+    has_drivetrain : bool
+        Whether the engine had drive-train data (what :func:`restore_engine` needs).
+    meta : dict
+        What the caller passed as ``meta`` to :func:`snapshot_engine` (e.g. the last
+        stream sequence the snapshot covers), ``{}`` when nothing.
     """
 
     format_version: int
@@ -112,6 +117,8 @@ class SnapshotInfo:
     trip_id: str
     completed_trips: int
     size_bytes: int
+    has_drivetrain: bool = True
+    meta: dict[str, Any] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------- digests
@@ -215,7 +222,11 @@ def _decode(raw: bytes, typecode: str, encoding: str) -> array[float]:
 
 # ---------------------------------------------------------------------- snapshot
 def snapshot_engine(
-    engine: VehicleEngine, *, embed_profile: bool = False, compress: bool = True
+    engine: VehicleEngine,
+    *,
+    embed_profile: bool = False,
+    compress: bool = True,
+    meta: dict[str, Any] | None = None,
 ) -> bytes:
     """The whole state of ``engine`` as bytes (format: module docstring).
 
@@ -228,6 +239,10 @@ def snapshot_engine(
         that still holds that profile (tens to hundreds of kB more, by route length).
     compress : bool
         Compress the body with zlib.
+    meta : dict or None
+        The caller's own JSON-serialisable data, kept in the same bytes and returned by
+        :func:`snapshot_info` (a checkpoint's stream position, so that what the snapshot
+        covers and the snapshot are written in one value).
 
     Returns
     -------
@@ -267,6 +282,7 @@ def snapshot_engine(
         "trip": trip_state,
         "profile_tables": profile_tables,
         "completed": [s.to_dict() for s in engine.completed],
+        "meta": {} if meta is None else dict(meta),
         "blobs": [[name, a.typecode, len(a), encoding] for name, a in blobs],
     }
     head = json.dumps(header, separators=(",", ":")).encode()
@@ -356,6 +372,8 @@ def snapshot_info(data: bytes) -> SnapshotInfo:
             trip_id="" if trip is None else str(trip["trip_id"]),
             completed_trips=len(header["completed"]),
             size_bytes=len(data),
+            has_drivetrain=bool(header["engine"]["has_drivetrain"]),
+            meta=dict(header["meta"]),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SnapshotError(f"engine snapshot malformed ({exc}); it cannot be restored") from None
