@@ -44,7 +44,6 @@ returned.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import struct
@@ -149,11 +148,21 @@ def _forget(key: int) -> Callable[[weakref.ref[ProfileLookup]], None]:
     return forget
 
 
-@functools.lru_cache(maxsize=64)
+_settings_digests: dict[int, tuple[EngineSettings, str]] = {}
+
+
 def settings_digest(settings: EngineSettings) -> str:
-    """SHA-256 (hex, first 16 bytes) of the settings, as a snapshot records them."""
+    """SHA-256 (hex, first 16 bytes) of the settings, as a snapshot records them (cached
+    per settings object: an engine's settings live as long as it)."""
+    hit = _settings_digests.get(id(settings))
+    if hit is not None and hit[0] is settings:
+        return hit[1]
     text = json.dumps(settings.to_dict(), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    digest = hashlib.sha256(text.encode()).hexdigest()[:32]
+    if len(_settings_digests) >= 256:
+        _settings_digests.clear()
+    _settings_digests[id(settings)] = (settings, digest)  # held: the id stays unique
+    return digest
 
 
 _route_digests: dict[tuple[int, ...], tuple[list[Route], str]] = {}
