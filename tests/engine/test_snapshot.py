@@ -99,7 +99,14 @@ def feed(engine: VehicleEngine, samples: list[tuple[Any, ...]]) -> list[Any]:
 
 
 @functools.cache
-def case(rate_hz: int, drivetrain: bool, faults: bool, learning: bool, profiles: str) -> Case:
+def case(
+    rate_hz: int,
+    drivetrain: bool,
+    faults: bool,
+    learning: bool,
+    profiles: str,
+    estimator: str = "kalman",
+) -> Case:
     """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
     day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
     routes = route_set()
@@ -121,7 +128,7 @@ def case(rate_hz: int, drivetrain: bool, faults: bool, learning: bool, profiles:
     if not drivetrain:
         frame = frame.assign(drive_voltage=np.nan, drive_current=np.nan)
     samples = list(iter_samples(table_from_frame(frame)))
-    s = EngineSettings(learning=learning)
+    s = EngineSettings(learning=learning, estimator=estimator)
     c = Case(samples, routes, base, s, drivetrain, {}, [], None, None, b"")
     store = copy.deepcopy(base)
     prof, learner = engine_on(store, c)
@@ -150,6 +157,7 @@ CASES = [
     (10, False, False, True, "base"),  # battery power alone
     (1, False, True, True, "base"),  # battery alone at 1 Hz with faults
     (10, True, False, True, "none"),  # learning from scratch: recorded trips, then updated
+    (10, True, True, True, "base", "rls"),  # another estimator's (theta, P)
 ]
 
 
