@@ -65,6 +65,16 @@ PowerSamplingOpt = Annotated[
 ]
 
 
+EngineOpt = Annotated[
+    str,
+    typer.Option(
+        "--engine",
+        help="batch (default: the compiled kernel, for files) or sample (the per-sample "
+        "engine the live service runs; same trips and predictions, slower).",
+    ),
+]
+
+
 def _progress(label: str) -> tuple[Progress, Callable[[int, int], None]]:
     bar = Progress(
         TextColumn(label),
@@ -257,6 +267,7 @@ def replay_cmd(
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
     power_sampling: PowerSamplingOpt = "instant",
+    engine: EngineOpt = "batch",
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
@@ -289,6 +300,7 @@ def replay_cmd(
                         progress=update,
                         on_rows=writer.write,
                         keep_predictions=False,
+                        engine=engine,
                     )
         n_rows = writer.rows
         if trips is not None:
@@ -390,14 +402,23 @@ def evaluate_cmd(
         ),
     ] = 14,
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
+    engine: EngineOpt = "batch",
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
+        from functools import partial
+
         import pandas as pd
 
-        from busenergy.engine import EngineSettings
+        from busenergy.engine import EngineSettings, build_profile, replay
+        from busenergy.engine.replay import ENGINES
         from busenergy.evaluate import run_evaluation, split_days, summary_table, write_report
+        from busenergy.evaluate.scenarios import EngineApi
         from busenergy.routes import load_routes
+        from busenergy.store import open_store
+
+        if engine not in ENGINES:
+            raise UsageFailure(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
 
         route_set = load_routes(routes)
         ids = route or list(route_set.ids)
@@ -410,8 +431,9 @@ def evaluate_cmd(
             estimator=estimator, projection=projection, update_history_trips=history
         )
         out_dir.mkdir(parents=True, exist_ok=True)
+        api = EngineApi(build_profile, partial(replay, engine=engine), open_store)
         result = run_evaluation(
-            train, validation, route_set, ids, out_dir, settings, truth=truth_frame
+            train, validation, route_set, ids, out_dir, settings, truth=truth_frame, api=api
         )
         path = write_report(result, out_dir)
         out.print(summary_table(result))

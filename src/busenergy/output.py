@@ -51,8 +51,12 @@ class PredictionCsvWriter:
         self._writer = pacsv.CSVWriter(str(self.tmp), PREDICTION_SCHEMA)
         return self
 
-    def write(self, rows: Sequence[Prediction]) -> None:
-        """Append predictions (one row each, PREDICTION_COLUMNS order)."""
+    def write(self, rows: Sequence[Prediction] | pa.RecordBatch) -> None:
+        """Append predictions (one row each, PREDICTION_COLUMNS order), or a RecordBatch
+        with :data:`PREDICTION_SCHEMA` (the batch engine's columnar output)."""
+        if isinstance(rows, pa.RecordBatch):
+            self._write_batch(rows)
+            return
         if not rows:
             return
         columns = list(zip(*rows, strict=True))
@@ -64,6 +68,18 @@ class PredictionCsvWriter:
             arrays.append(arr)
         self._writer.write_batch(pa.record_batch(arrays, schema=PREDICTION_SCHEMA))
         self.rows += len(rows)
+
+    def _write_batch(self, batch: pa.RecordBatch) -> None:
+        if batch.num_rows == 0:
+            return
+        arrays = []
+        for field in PREDICTION_SCHEMA:
+            arr = batch.column(field.name)
+            if field.type == pa.float64():
+                arr = pc.round(arr, ndigits=_DECIMALS.get(field.name, 6))
+            arrays.append(arr)
+        self._writer.write_batch(pa.record_batch(arrays, schema=PREDICTION_SCHEMA))
+        self.rows += batch.num_rows
 
     def __exit__(
         self,

@@ -17,7 +17,7 @@ import pandas as pd
 
 from busenergy.engine.fleet import STEP_COLUMNS, Fleet, iter_samples
 from busenergy.engine.settings import EngineSettings
-from busenergy.errors import ProfileError
+from busenergy.errors import InputError, ProfileError
 from busenergy.profiles import BaseProfileResult, TripRecord, build_base_profile
 from busenergy.records import (
     PREDICTION_COLUMNS,
@@ -81,8 +81,9 @@ def replay(
     store: ProfileStore,
     settings: EngineSettings | None = None,
     progress: Callable[[int, int], None] | None = None,
-    on_rows: Callable[[list[Prediction]], None] | None = None,
+    on_rows: Callable[[Any], None] | None = None,
     keep_predictions: bool = True,
+    engine: str = "sample",
 ) -> ReplayResult:
     """Feed every sample through the engine, in time order, with learning into ``store``.
 
@@ -99,11 +100,30 @@ def replay(
     progress : callable, optional
         Called as progress(done_samples, total_samples) every 100,000 samples.
     on_rows : callable, optional
-        Called with each batch of prediction tuples (for streaming them to a file).
+        Called with each batch of predictions (for streaming them to a file): a list of
+        :class:`Prediction` tuples (``engine="sample"``) or a ``pyarrow.RecordBatch``
+        (``engine="batch"``); ``PredictionCsvWriter.write`` takes both.
     keep_predictions : bool
         Keep the predictions in the result frame (False for very long replays).
+    engine : str
+        ``sample`` (the per-sample engine, as the live service runs it) or ``batch`` (the
+        compiled kernel of :mod:`busenergy.engine.batch`: the same trips and predictions).
+        Settings the kernel cannot run fall back to ``sample``, said in ``problems``.
     """
     settings = settings or EngineSettings()
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if engine == "batch":
+        from busenergy.engine.batch import unsupported
+
+        why = unsupported(settings)
+        if why is None:
+            return _replay_batch(
+                table, routes, store, settings, progress, on_rows, keep_predictions
+            )
+        notice = f"batch kernel: {why}; ran the per-sample engine instead (same results, slower)"
+    else:
+        notice = ""
     fleet = Fleet(routes, store, settings, table.has_drivetrain)
     rows: list[Prediction] = []
 
@@ -116,6 +136,45 @@ def replay(
     fleet.feed(table, on_batch=handle, progress=progress)
     trips = fleet.drain_trips()
     predictions = pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS))
+    problems = list(fleet.profiles.problems) + ([notice] if notice else [])
+    return ReplayResult(predictions, trips_frame(trips), fleet.counters(), problems)
+
+
+#: The engines :func:`replay` can run.
+ENGINES = ("batch", "sample")
+
+
+def _replay_batch(
+    table: TelemetryTable,
+    routes: RouteSet,
+    store: ProfileStore,
+    settings: EngineSettings,
+    progress: Callable[[int, int], None] | None,
+    on_rows: Callable[[Any], None] | None,
+    keep_predictions: bool,
+) -> ReplayResult:
+    """:func:`replay` through the compiled kernel (:class:`~busenergy.engine.batch.BatchFleet`)."""
+    import pyarrow as pa
+
+    from busenergy.engine.batch import BatchFleet
+    from busenergy.output import PREDICTION_SCHEMA
+
+    fleet = BatchFleet(routes, store, settings, table.has_drivetrain)
+    batches: list[pa.RecordBatch] = []
+
+    def handle(batch: pa.RecordBatch) -> None:
+        if on_rows is not None:
+            on_rows(batch)
+        if keep_predictions:
+            batches.append(batch)
+
+    fleet.feed(table, on_batch=handle, progress=progress)
+    fleet.finish()
+    trips = fleet.drain_trips()
+    if batches:
+        predictions = pa.Table.from_batches(batches, schema=PREDICTION_SCHEMA).to_pandas()
+    else:
+        predictions = pd.DataFrame([], columns=list(PREDICTION_COLUMNS))
     return ReplayResult(
         predictions, trips_frame(trips), fleet.counters(), list(fleet.profiles.problems)
     )

@@ -656,7 +656,9 @@ def _detect(fs, st, pf, rt, same_start, cur, hits):  # type: ignore[no-untyped-d
                     return END_HERE
         else:
             st[S_STOP_HITS] = 0
-            if st[S_NCAND] > 1 and _other_start(st, rt, same_start, cur, hits, route, lat, lon, hdg):
+            if st[S_NCAND] > 1 and _other_start(
+                st, rt, same_start, cur, hits, route, lat, lon, hdg
+            ):
                 _reset(fs, st)
                 st[S_ABANDON_TOO_LONG] = 0
                 return ABANDON

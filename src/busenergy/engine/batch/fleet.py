@@ -441,7 +441,8 @@ class BatchFleet:
         st[kn.S_FLAGS] = flags
 
     def _trip_number(self, veh: _Vehicle) -> int:
-        self._trip_meta.append((veh.vehicle_id, self.routes.routes[veh.route_index].id, veh.trip_id))
+        route_id = self.routes.routes[veh.route_index].id
+        self._trip_meta.append((veh.vehicle_id, route_id, veh.trip_id))
         return len(self._trip_meta) - 1
 
     def _end_trip(self, veh: _Vehicle) -> None:

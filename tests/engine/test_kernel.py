@@ -1,0 +1,319 @@
+"""The batch kernel gives the per-sample engine's numbers (issue 7 point 6).
+
+Every case runs the same telemetry through :class:`busenergy.engine.fleet.Fleet` (the
+per-sample engine, time-ordered) and :class:`busenergy.engine.batch.BatchFleet` (the
+compiled kernel) on copies of one store, and compares: the same trips (all fields), the
+same prediction rows (floats to rel/abs 1e-9, text and check bits exactly), the same
+counters, and the same store afterwards (stored trips, updated profiles). Simulated days
+are small (a 3 km route pair, two buses, four trips each) so the suite stays fast.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+
+from busenergy.engine import EngineSettings, build_profile, replay
+from busenergy.engine.batch import BatchFleet, unsupported
+from busenergy.engine.fleet import Fleet
+from busenergy.evaluate.rates import change_rate
+from busenergy.records import PREDICTION_COLUMNS, Prediction
+from busenergy.routes import RouteSet
+from busenergy.sim import FleetConfig, simulate_fleet, synthetic_route_pair
+from busenergy.sim.cli import parse_faults, routes_for_geometries
+from busenergy.store.memory import MemoryStore
+from busenergy.telemetry.readers import TelemetryTable, table_from_frame
+
+TOL = 1e-9
+BAD_FAULTS = "high_rate,duplicates,gaps,nan_current,diversion"
+
+
+def _simulate(tmp: Path, faults: str = "", seed: int = 11, buses: int = 2) -> tuple:
+    pair = synthetic_route_pair("K", length_m=3000.0, seed=3)
+    cfg = FleetConfig(
+        routes=pair,
+        n_buses=buses,
+        trips_per_bus_day=4,
+        seed=seed,
+        faults=parse_faults(faults),
+    )
+    tel = simulate_fleet(cfg).telemetry
+    tel = tel.assign(vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str))
+    routes = RouteSet(tuple(routes_for_geometries(pair, tmp / "routes.toml", 19000.0, "18m")))
+    return tel, routes
+
+
+def _base_store(table: TelemetryTable, routes: RouteSet, route_ids=None) -> MemoryStore:
+    store = MemoryStore()
+    for rid in route_ids if route_ids is not None else routes.ids:
+        build_profile(table, routes, rid, store)
+    return store
+
+
+@pytest.fixture(scope="module")
+def clean_day(tmp_path_factory):
+    return _simulate(tmp_path_factory.mktemp("clean"))
+
+
+@pytest.fixture(scope="module")
+def clean_store(clean_day):
+    tel, routes = clean_day
+    return _base_store(_table(tel), routes)
+
+
+@pytest.fixture(scope="module")
+def bad_day(tmp_path_factory):
+    tel, routes = _simulate(tmp_path_factory.mktemp("bad"), BAD_FAULTS, seed=5)
+    rng = np.random.default_rng(2)
+    tel = tel.copy()
+    n = len(tel)
+    # NaN GPS runs, NaN headings, a stretch with an unknown scheduled route, odometer NaN
+    for start in rng.integers(0, n - 200, 6):
+        tel.loc[tel.index[start : start + 150], ["lat", "lon"]] = np.nan
+    tel.loc[tel.index[rng.integers(0, n, 300)], "heading"] = np.nan
+    tel.loc[tel.index[rng.integers(0, n, 300)], "distance"] = np.nan
+    tel.loc[tel.index[rng.integers(0, n, 200)], "speed"] = np.nan
+    tel.loc[tel.index[rng.integers(0, n, 200)], "drive_current"] = np.nan
+    third = n // 3
+    tel.loc[tel.index[third : third + 4000], "route_id"] = "X-99"
+    tel.loc[tel.index[2 * third : 2 * third + 3000], "route_id"] = ""
+    # a clock that jumps forward by 20 min for one bus (a time jump mid-day)
+    bus = tel["vehicle_id"].iloc[0]
+    late = (tel["vehicle_id"] == bus) & (tel["time"] > tel["time"].quantile(0.6))
+    tel.loc[late, "time"] += 1200.0
+    return tel, routes, _base_store(_table(tel), routes)
+
+
+def _table(frame: pd.DataFrame) -> TelemetryTable:
+    return table_from_frame(frame)
+
+
+def _chunks(table: TelemetryTable, n: int) -> list[TelemetryTable]:
+    frame = table.frame
+    cuts = np.linspace(0, len(frame), n + 1).astype(int)
+    return [
+        TelemetryTable(
+            frame.iloc[a:b].reset_index(drop=True), table.present, table.report
+        )
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+    ]
+
+
+def _run_both(
+    table: TelemetryTable,
+    routes: RouteSet,
+    store: MemoryStore | None,
+    settings: EngineSettings,
+    chunks: int = 1,
+    window_rows: int | None = None,
+):
+    s1, s2 = copy.deepcopy(store), copy.deepcopy(store)
+    sample = Fleet(routes, s1, settings, table.has_drivetrain)
+    rows: list[Prediction] = []
+    sample.feed(table, on_batch=rows.extend)
+    sample.finish()
+    batch = BatchFleet(routes, s2, settings, table.has_drivetrain)
+    batches: list[pa.RecordBatch] = []
+    for part in _chunks(table, chunks) if chunks > 1 else [table]:
+        if window_rows is None:
+            batch.feed(part, on_batch=batches.append)
+        else:
+            batch.feed(part, on_batch=batches.append, window_rows=window_rows)
+    batch.finish()
+    p1 = pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS))
+    p2 = (
+        pa.Table.from_batches(batches).to_pandas()
+        if batches
+        else pd.DataFrame([], columns=list(PREDICTION_COLUMNS))
+    )
+    return (sample, p1, s1), (batch, p2, s2)
+
+
+def _same_value(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return math.isclose(a, b, rel_tol=TOL, abs_tol=TOL)
+    return a == b
+
+
+def _assert_trips_equal(t1, t2) -> None:
+    assert len(t1) == len(t2)
+    for a, b in zip(t1, t2, strict=True):
+        da, db = a.to_dict(), b.to_dict()
+        bad = {k: (da[k], db[k]) for k in da if not _same_value(da[k], db[k])}
+        assert not bad, f"trip {da['trip']}: {bad}"
+
+
+def _assert_predictions_equal(p1: pd.DataFrame, p2: pd.DataFrame) -> None:
+    assert len(p1) == len(p2)
+    for col in PREDICTION_COLUMNS:
+        x, y = p1[col].to_numpy(), p2[col].to_numpy()
+        if col == "checks":
+            assert (x == y).all(), col
+        elif col in ("vehicle_id", "route_id", "trip"):
+            assert (x.astype(str) == y.astype(str)).all(), col
+        else:
+            x, y = x.astype(float), y.astype(float)
+            np.testing.assert_allclose(y, x, rtol=TOL, atol=TOL, equal_nan=True, err_msg=col)
+
+
+def _assert_same(table, routes, store, settings, chunks=1, window_rows=None):
+    (f1, p1, s1), (f2, p2, s2) = _run_both(table, routes, store, settings, chunks, window_rows)
+    t1, t2 = f1.drain_trips(), f2.drain_trips()
+    assert t1, "the case has no trips: it tests nothing"
+    _assert_trips_equal(t1, t2)
+    _assert_predictions_equal(p1, p2)
+    assert f1.counters() == f2.counters()
+    assert f1.profiles.problems == f2.profiles.problems
+    if s1 is not None:
+        _assert_trips_equal(s1.trips, s2.trips)
+        assert sorted(s1.profiles) == sorted(s2.profiles)
+        for key, prof in s1.profiles.items():
+            other = s2.profiles[key]
+            assert prof.trip_count == other.trip_count
+            np.testing.assert_allclose(other.rci_m_s2, prof.rci_m_s2, rtol=TOL, atol=TOL)
+    return t1, p1, f1.counters()
+
+
+def test_import_does_not_load_numba():
+    code = (
+        "import sys, busenergy.engine, busenergy.engine.batch, busenergy.engine.replay, "
+        "busenergy.cli; print('numba' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_every_setting_is_supported():
+    for est in ("kalman", "rls", "nlms", "lms"):
+        assert unsupported(EngineSettings(estimator=est)) is None
+
+
+def test_10hz_two_buses_learning_on(clean_day, clean_store):
+    tel, routes = clean_day
+    table = _table(tel)
+    trips, pred, _ = _assert_same(table, routes, clean_store, EngineSettings())
+    assert {t.status for t in trips} == {"complete"}
+    assert any("profile_updated" in t.flags for t in trips)  # learning changed profiles
+    assert len(pred) > 10_000
+
+
+def test_chunked_input_equals_whole(clean_day, clean_store):
+    tel, routes = clean_day
+    table = _table(tel)
+    # five chunk tables and windows of 7,777 rows: pauses land inside trips and events
+    _assert_same(table, routes, clean_store, EngineSettings(), chunks=5, window_rows=7_777)
+
+
+@pytest.mark.parametrize(
+    ("power_sampling", "settings"),
+    [
+        ("instant", EngineSettings()),
+        ("interval_mean", EngineSettings(power_sampling="interval_mean")),
+    ],
+)
+def test_1hz(clean_day, power_sampling, settings):
+    tel, routes = clean_day
+    thin = change_rate(tel, 1.0, irregular=True, seed=3, power_sampling=power_sampling)
+    table = _table(thin)
+    store = _base_store(table, routes)
+    _assert_same(table, routes, store, settings, chunks=3)
+
+
+def test_battery_only(tmp_path):
+    tel, routes = _simulate(tmp_path, "no_drivetrain", seed=8)
+    table = _table(tel)
+    assert not table.has_drivetrain
+    store = _base_store(table, routes)
+    trips, _, _ = _assert_same(table, routes, store, EngineSettings())
+    assert all("battery_only" in t.flags for t in trips)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        EngineSettings(),
+        EngineSettings(learning=False, estimator="rls", projection="source"),
+        EngineSettings(estimator="nlms", mass_half_share=0.4, aux_half_share=0.5),
+        EngineSettings(estimator="lms", record_step_m=0.0, record_every_s=0.0),
+        EngineSettings(max_gap_s=10.0, gap_s=0.5, update_history_trips=0),
+    ],
+    ids=["default", "rls-source-nolearn", "nlms-halfshares", "lms-record-all", "short-gaps"],
+)
+def test_bad_input(bad_day, settings):
+    tel, routes, store = bad_day
+    table = _table(tel)
+    _, _, c = _assert_same(table, routes, store, settings, chunks=2)
+    for name in ("gps_held", "heading_held", "distance_integrated", "gaps", "high_rate"):
+        assert c[name] > 0, name  # the case exercises these repairs
+    assert c["unknown_route_switches"] > 0
+
+
+def test_unsorted_input_and_bad_times(bad_day):
+    # a table that bypassed the readers' sorting: times going back, NaN times, duplicates
+    tel, routes, store = bad_day
+    frame = _table(tel).frame.copy()
+    rng = np.random.default_rng(9)
+    idx = rng.integers(1, len(frame) - 1, 400)
+    t = frame["time"].to_numpy().copy()
+    t[idx[:100]] = np.nan
+    t[idx[100:200]] = t[idx[100:200] - 1]  # repeats of the previous row's time
+    frame["time"] = t
+    swap = idx[200:]
+    frame.iloc[swap], frame.iloc[swap + 1] = frame.iloc[swap + 1].to_numpy(), frame.iloc[
+        swap
+    ].to_numpy()
+    table = TelemetryTable(frame, _table(tel).present, _table(tel).report)
+    _, _, c = _assert_same(table, routes, store, EngineSettings())
+    assert c["bad_time"] > 0 and c["duplicate"] > 0 and c["time_backwards"] > 0
+
+
+def test_route_without_profile(clean_day):
+    # one direction has no profile: its first trips are recorded whole, without
+    # predictions, and learned from (its later trips run on the profile they gave)
+    tel, routes = clean_day
+    table = _table(tel)
+    store = _base_store(table, routes, route_ids=[routes.ids[0]])
+    trips, pred, _ = _assert_same(table, routes, store, EngineSettings())
+    unprofiled = [t for t in trips if t.profile == "none"]
+    assert unprofiled and all("no_profile" in t.flags for t in unprofiled)
+    assert not set(pred["trip"]) & {t.trip for t in unprofiled}
+
+
+def test_record_only_without_store(clean_day):
+    tel, routes = clean_day
+    _assert_same(_table(tel), routes, None, EngineSettings(learning=False))
+
+
+def test_replay_engines_give_the_same_frames(clean_day, clean_store):
+    tel, routes = clean_day
+    table = _table(tel)
+    a = replay(table, routes, copy.deepcopy(clean_store), EngineSettings(), engine="sample")
+    b = replay(table, routes, copy.deepcopy(clean_store), EngineSettings(), engine="batch")
+    pd.testing.assert_frame_equal(a.trips, b.trips, rtol=TOL, atol=TOL)
+    pd.testing.assert_frame_equal(a.predictions, b.predictions, rtol=TOL, atol=TOL)
+    assert a.counters == b.counters
+
+
+def test_the_comparison_can_fail(clean_day, clean_store):
+    # a kernel run with other settings differs, and the comparison says so
+    tel, routes = clean_day
+    table = _table(tel)
+    (_, p1, _), _ = _run_both(table, routes, clean_store, EngineSettings(learning=False))
+    other = replace(EngineSettings(learning=False), estimator="rls")
+    batch = BatchFleet(routes, copy.deepcopy(clean_store), other, table.has_drivetrain)
+    batches: list[pa.RecordBatch] = []
+    batch.feed(table, on_batch=batches.append)
+    batch.finish()
+    with pytest.raises(AssertionError):
+        _assert_predictions_equal(p1, pa.Table.from_batches(batches).to_pandas())
