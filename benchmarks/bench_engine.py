@@ -10,18 +10,36 @@ Prints, measured in this process on the same data:
   recomputes the reference integrals from the profile on every sample (its O(profile)
   loop, here as numpy sums over the profile prefix, already faster than a Python loop),
 - their ratio,
-- memory per vehicle: tracemalloc's bytes for 200 engines mid-trip, divided by 200.
+- memory per vehicle: tracemalloc's bytes for 200 engines mid-trip, divided by 200,
+- the batch kernel (:mod:`busenergy.engine.batch`, issue 7 point 6) on the same data:
+  samples per second inside the compiled loop alone and through the whole
+  :class:`BatchFleet` (its Python orchestration and columnar output included), the
+  per-sample engine's ``Fleet.feed`` on the same data, and their ratios; its first call's
+  compile or cache-load time,
+- the whole ``busenergy replay`` command on one bus's service day at 10 Hz (line 401,
+  ``--trips-per-day`` trips, simulated here): ``--engine sample`` against the batch
+  default, cold (an empty numba cache: JIT compile included) and warm (cached), wall
+  time of the command as a user runs it, with ratios; the two outputs are compared byte
+  for byte.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import filecmp
 import gc
 import math
+import os
+import resource
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -154,9 +172,128 @@ def memory_per_vehicle(rows, routes, profiles, settings, n: int = 200) -> float:
     return size / n
 
 
+#: The clock of the batch section: this process's CPU time, so that the per-core rates do not
+#: depend on what else the machine runs (wall time on a shared machine does).
+CLOCK = time.process_time
+
+
+def batch_rates(table, routes, store, settings) -> dict[str, float]:
+    """The batch kernel on ``table``: first-call time, kernel-only and whole-fleet rates."""
+    from busenergy.engine.batch import _kernel as kn
+    from busenergy.engine.batch import fleet as batch_fleet
+    from busenergy.engine.fleet import Fleet
+
+    inner = kn.run
+    spent = [0.0]
+
+    def timed(*args):  # the compiled loop alone (a handful of calls per vehicle and window)
+        t0 = CLOCK()
+        ret = inner(*args)
+        spent[0] += CLOCK() - t0
+        return ret
+
+    def one_run() -> tuple[float, float, int]:
+        fleet = batch_fleet.BatchFleet(routes, copy.deepcopy(store), settings, True)
+        rows = [0]
+        spent[0] = 0.0
+        t0 = CLOCK()
+        fleet.feed(table, on_batch=lambda b: rows.__setitem__(0, rows[0] + b.num_rows))
+        fleet.finish()
+        return CLOCK() - t0, spent[0], rows[0]
+
+    kn.run = timed
+    try:
+        first, _, _ = one_run()  # compiles, or loads the cached machine code
+        runs = [one_run() for _ in range(3)]
+    finally:
+        kn.run = inner
+    n = len(table)
+    whole = min(r[0] for r in runs)
+    kernel = min(r[1] for r in runs)
+    fleet_rates = []
+    for _ in range(3):
+        f = Fleet(routes, copy.deepcopy(store), settings, True)
+        t0 = CLOCK()
+        f.feed(table, on_batch=lambda b: None)
+        fleet_rates.append(n / (CLOCK() - t0))
+    return {
+        "first_s": first,
+        "kernel": n / kernel,
+        "batch_fleet": n / whole,
+        "sample_fleet": max(fleet_rates),
+        "rows": runs[0][2],
+    }
+
+
+def command_times(trips_per_day: int, keep: Path | None = None) -> dict[str, Any]:
+    """Wall time of ``busenergy replay`` on one bus's 10 Hz service day, per engine."""
+    exe = str(Path(sys.executable).with_name("busenergy"))
+    tmp = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="bench-replay-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    sim = tmp / "sim"
+
+    def run(*args: str, env: dict[str, str] | None = None) -> tuple[float, float]:
+        """(wall, CPU) seconds of one command; CPU = the child's user + system time."""
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(
+            [exe, *args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, **(env or {})},
+        )  # fmt: skip
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return wall, cpu
+
+    try:
+        if not (sim / "telemetry.parquet").exists():
+            run(
+                "simulate", "--out", str(sim), "--route", "401", "--buses", "1", "--days", "1",
+                "--seed", "3", "--trips-per-day", str(trips_per_day), "--format", "parquet",
+            )  # fmt: skip
+            for rid in ("401-A", "401-B"):
+                run(
+                    "profile", "build", "--routes", str(sim / "routes.toml"), "--route", rid,
+                    "--store", str(tmp / "base.sqlite"), str(sim / "telemetry.parquet"),
+                )  # fmt: skip
+        import pyarrow.parquet as pq
+
+        n = pq.read_metadata(sim / "telemetry.parquet").num_rows
+
+        def replay(
+            engine: str, tag: str, env: dict[str, str] | None = None
+        ) -> tuple[float, float]:
+            shutil.copy(tmp / "base.sqlite", tmp / f"{tag}.sqlite")
+            return run(
+                "replay", "--routes", str(sim / "routes.toml"), "--store",
+                str(tmp / f"{tag}.sqlite"), "--out", str(tmp / f"{tag}.csv"), "--engine", engine,
+                str(sim / "telemetry.parquet"), env=env,
+            )  # fmt: skip
+
+        cache = tmp / "numba-cache"
+        shutil.rmtree(cache, ignore_errors=True)
+        env = {"NUMBA_CACHE_DIR": str(cache)}
+        cold = replay("batch", "batch", env)
+        warm = min((replay("batch", "batch", env) for _ in range(2)), key=lambda w: w[1])
+        sample = replay("sample", "sample")
+        same = filecmp.cmp(tmp / "batch.csv", tmp / "sample.csv", shallow=False)
+        return {"samples": n, "sample": sample, "cold": cold, "warm": warm, "same": same}
+    finally:
+        if keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trips", type=int, default=8, help="trips in the synthetic day")
+    ap.add_argument(
+        "--command-trips",
+        type=int,
+        default=32,
+        help="trips in the simulated 10 Hz service day of the whole-command timing "
+        "(32 on line 401: about 16 h); 0 skips it",
+    )
+    ap.add_argument("--keep", type=Path, default=None, help="keep the command's files here")
     args = ap.parse_args()
     routes = route_set(length_m=8600.0)
     frame = make_day(n_trips=args.trips, length_m=8600.0, seed=11)
@@ -205,6 +342,45 @@ def main() -> None:
         f"memory:                     {mem / 1024:12,.1f} kB per vehicle mid-trip "
         f"(tracemalloc, 200 engines)"
     )
+    print()
+    print("batch kernel (busenergy.engine.batch), same data, learning off (CPU time):")
+    br = batch_rates(table, routes, store, settings)
+    print(
+        f"kernel loop alone:          {br['kernel']:12,.0f} samples/s per core "
+        f"(best of 3; aim >= 2,000,000)"
+    )
+    print(
+        f"BatchFleet.feed:            {br['batch_fleet']:12,.0f} samples/s per core "
+        f"({br['rows']:,} prediction rows as RecordBatches)"
+    )
+    print(f"per-sample Fleet.feed:      {br['sample_fleet']:12,.0f} samples/s per core")
+    print(f"ratio kernel/per-sample:    {br['kernel'] / br['sample_fleet']:12,.1f} x")
+    print(f"ratio BatchFleet/Fleet:     {br['batch_fleet'] / br['sample_fleet']:12,.1f} x")
+    print(f"first call (JIT or cache):  {br['first_s']:12,.2f} s")
+    if args.command_trips > 0:
+        ct = command_times(args.command_trips, args.keep)
+        print()
+        print(
+            f"busenergy replay, one bus, 10 Hz, line 401, {args.command_trips} trips "
+            f"({ct['samples']:,} samples), the whole command:"
+        )
+        print("                              wall [s]   CPU [s] (user + system of the command)")
+        for label, key in (
+            ("--engine sample:", "sample"),
+            ("batch, cold (JIT compile):", "cold"),
+            ("batch, warm (cached):", "warm"),
+        ):
+            wall, cpu = ct[key]
+            print(f"{label:28s}{wall:10,.2f}{cpu:10,.2f}")
+        base_wall, base_cpu = ct["sample"]
+        ratios = (("ratio sample/batch cold:", "cold"), ("ratio sample/batch warm:", "warm"))
+        for label, key in ratios:
+            wall, cpu = ct[key]
+            aim = "  (aim >= 4)" if key == "warm" else ""
+            print(f"{label:28s}{base_wall / wall:9,.1f}x{base_cpu / cpu:9,.1f}x{aim}")
+        print(f"predictions CSV identical:  {'yes' if ct['same'] else 'NO'}")
+        if not ct["same"]:
+            raise SystemExit(1)
     if not math.isfinite(rate):
         raise SystemExit(1)
 
