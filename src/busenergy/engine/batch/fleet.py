@@ -245,8 +245,11 @@ class BatchFleet:
     def _route_codes(self, route_ids: Any) -> np.ndarray:
         import pandas as pd
 
-        codes, uniques = pd.factorize(route_ids.fillna("").astype(str), sort=False)
-        new = [u for u in uniques if u not in self._codes]
+        # factorize first, then clean the few distinct values (as Fleet does per row:
+        # missing -> "", everything as str)
+        codes, raw = pd.factorize(route_ids, sort=False, use_na_sentinel=False)
+        uniques = ["" if pd.isna(u) else str(u) for u in raw]
+        new = [u for u in dict.fromkeys(uniques) if u not in self._codes]
         if new:
             rows = []
             unknown = []
@@ -305,7 +308,11 @@ class BatchFleet:
             return None
         import pandas as pd
 
-        vcodes, vids = pd.factorize(part["vehicle_id"].astype(str), sort=False)
+        vcodes, raw_ids = pd.factorize(part["vehicle_id"], sort=False, use_na_sentinel=False)
+        vids = [str(v) for v in raw_ids]
+        if len(set(vids)) < len(vids):  # distinct raw values with one text: merge them
+            vcodes, vids_index = pd.factorize(np.asarray(vids, dtype=object)[vcodes], sort=False)
+            vids = [str(v) for v in vids_index]
         vehicles = []
         for vid in vids:
             veh = self._vehicles.get(vid)
@@ -313,14 +320,19 @@ class BatchFleet:
                 veh = _Vehicle(vid, len(self.routes.routes), self.has_drivetrain)
                 self._vehicles[vid] = veh
             vehicles.append(veh)
-        order = np.argsort(vcodes, kind="stable")
-        bounds = np.searchsorted(vcodes[order], np.arange(len(vids) + 1))
-        cols = [
-            np.ascontiguousarray(part[c].to_numpy(dtype=np.float64, na_value=np.nan)[order])
-            for c in STEP_COLUMNS
-        ]
-        rcode = np.ascontiguousarray(self._route_codes(part["route_id"])[order])
-        rows = np.ascontiguousarray((np.arange(n, dtype=np.int64) + row0)[order])
+        cols = [part[c].to_numpy(dtype=np.float64, na_value=np.nan) for c in STEP_COLUMNS]
+        rcode = self._route_codes(part["route_id"])
+        rows = np.arange(n, dtype=np.int64) + row0
+        if len(vids) > 1:  # each vehicle's rows together, in their time order
+            order = np.argsort(vcodes, kind="stable")
+            bounds = np.searchsorted(vcodes[order], np.arange(len(vids) + 1))
+            cols = [c[order] for c in cols]
+            rcode = rcode[order]
+            rows = rows[order]
+        else:
+            bounds = np.array([0, n])
+        cols = [np.ascontiguousarray(c) for c in cols]
+        rcode = np.ascontiguousarray(rcode)
         out = np.empty((len(kn.OUT_COLUMNS), n))
         outi = np.empty((3, n), dtype=np.int64)
         spans = []
@@ -341,12 +353,19 @@ class BatchFleet:
             else:
                 self._end_trip(veh)
             self._run(k, spans, out, outi, heap)
+        if len(spans) == 1:  # one vehicle: its rows are in row order already
+            used_n = int(spans[0][0].st[kn.S_OUT_N])
+            if used_n == 0:
+                return None
+            return self._batch(out[:, :used_n], outi[:, :used_n])
         used = [np.arange(s0, s0 + int(veh.st[kn.S_OUT_N])) for veh, s0, *_ in spans]
-        idx = np.concatenate(used) if used else np.zeros(0, dtype=np.int64)
+        idx = np.concatenate(used)
         if idx.size == 0:
             return None
         idx = idx[np.argsort(outi[kn.OI_ROW, idx], kind="stable")]
-        return self._batch(out[:, idx], outi[:, idx])
+        # np.take keeps the rows C-contiguous (out[:, idx] would be Fortran-ordered, and
+        # pyarrow copies strided columns slowly)
+        return self._batch(np.take(out, idx, axis=1), np.take(outi, idx, axis=1))
 
     def _run(
         self,
