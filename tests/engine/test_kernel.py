@@ -317,3 +317,34 @@ def test_the_comparison_can_fail(clean_day, clean_store):
     batch.finish()
     with pytest.raises(AssertionError):
         _assert_predictions_equal(p1, pa.Table.from_batches(batches).to_pandas())
+
+
+def test_records_for_profile_building_are_the_same(clean_day):
+    # on_record (profile building) gets the same trip records from both engines
+    tel, routes = clean_day
+    table = _table(tel)
+    settings = EngineSettings(learning=False, record_step_m=0.0, record_every_s=0.0)
+    got: dict[str, list] = {"sample": [], "batch": []}
+    Fleet(routes, None, settings, True, on_record=lambda r, s: got["sample"].append(r)).feed(table)
+    batch = BatchFleet(routes, None, settings, True, on_record=lambda r, s: got["batch"].append(r))
+    batch.feed(table)
+    batch.finish()
+    assert got["sample"] and len(got["sample"]) == len(got["batch"])
+    for a, b in zip(got["sample"], got["batch"], strict=True):
+        assert (a.trip_id, a.route_id, a.mass_kg) == (b.trip_id, b.route_id, b.mass_kg)
+        for name in ("time_s", "distance_m", "drive_energy_j", "aux_energy_j"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_cache_dir_falls_back_to_the_user_cache(monkeypatch, tmp_path):
+    # a read-only install (the package folder not writable): numba caches in the user's folder
+    from busenergy.engine.batch import _kernel
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "")  # unset (and restored after the test)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(_kernel.os, "access", lambda path, mode: False)
+    _kernel._cache_dir()
+    assert _kernel.os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "busenergy" / "numba")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere/else")
+    _kernel._cache_dir()  # a cache folder the user chose is kept
+    assert _kernel.os.environ["NUMBA_CACHE_DIR"] == "/somewhere/else"
