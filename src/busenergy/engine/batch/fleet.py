@@ -37,6 +37,7 @@ from busenergy.engine.fleet import STEP_COLUMNS
 from busenergy.engine.learning import ActiveProfile, Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.vehicle import UNPROFILED_SPEED_M_S
+from busenergy.errors import InputError
 from busenergy.estimators import get_estimator
 from busenergy.estimators.gradient import GradientParams
 from busenergy.estimators.kalman import KalmanParams
@@ -196,7 +197,10 @@ class BatchFleet:
     ) -> None:
         why = unsupported(settings)
         if why is not None:
-            raise ValueError(f"the batch kernel cannot run these settings: {why}")
+            raise InputError(
+                f"the batch kernel cannot run these settings: {why}; use the per-sample "
+                "engine (busenergy.engine.fleet.Fleet, --engine sample)"
+            )
         self.routes = routes
         self.settings = settings
         self.has_drivetrain = has_drivetrain
