@@ -70,6 +70,24 @@ class FakeClock:
         self.now += dt_s
 
 
+@pytest.fixture(scope="session", autouse=True)
+def broker_prefix() -> Iterator[str]:
+    """This run's subject prefix (tests.uplink.brokers.RUN_PREFIX), also in the environment
+    of every command the tests start (serve, publish, onboard read BUSENERGY_SUBJECT_PREFIX),
+    so runs sharing the machine's brokers never answer each other's requests."""
+    from tests.uplink.brokers import RUN_PREFIX
+
+    old = os.environ.get("BUSENERGY_SUBJECT_PREFIX")
+    os.environ["BUSENERGY_SUBJECT_PREFIX"] = RUN_PREFIX
+    try:
+        yield RUN_PREFIX
+    finally:
+        if old is None:
+            os.environ.pop("BUSENERGY_SUBJECT_PREFIX", None)
+        else:
+            os.environ["BUSENERGY_SUBJECT_PREFIX"] = old
+
+
 @pytest.fixture(scope="session")
 def routes() -> RouteSet:
     """Routes T-A and T-B of 1 km."""

@@ -7,7 +7,9 @@ are and never stopped or reconfigured. A test that needs a broker to go away sta
 and always stops it (``with`` block).
 
 Shared brokers carry other engineers' traffic too, so every test uses vehicle ids of its own
-(:func:`unique_vehicle`).
+(:func:`unique_vehicle`) and every run its own subject prefix (:data:`RUN_PREFIX`, also set
+as ``BUSENERGY_SUBJECT_PREFIX`` for the commands the tests start): another run's service
+subscribed to ``busenergy.telemetry.*`` would otherwise answer this run's requests.
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+#: This test run's subject/topic prefix on the brokers (``<prefix>.telemetry.<vehicle>``).
+RUN_PREFIX = f"bt{secrets.token_hex(5)}"
 
 SHARED_NATS = "nats://127.0.0.1:4222"
 SHARED_MQTT = "mqtt://127.0.0.1:1883"

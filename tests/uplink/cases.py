@@ -32,7 +32,7 @@ from busenergy.uplink.publish import Item, PublishSettings, publish_items
 from busenergy.wire import decode_batch, decode_prediction_batch, encode_batch
 from tests.service.conftest import LENGTH_M, T0_S, batches_of, build_profiles
 from tests.synth import make_day
-from tests.uplink.brokers import unique_vehicle
+from tests.uplink.brokers import RUN_PREFIX, unique_vehicle
 
 
 def day_of(vehicle_id: str, n_trips: int = 2) -> pd.DataFrame:
@@ -42,14 +42,24 @@ def day_of(vehicle_id: str, n_trips: int = 2) -> pd.DataFrame:
     )
 
 
-def transport_for(kind: str, url: str) -> Any:
+def transport_for(kind: str, url: str, prefix: str = RUN_PREFIX, **options: Any) -> Any:
+    """The service's transport of ``kind`` under this run's subject prefix."""
     if kind == "nats":
         from busenergy.service.transports.nats import NatsTransport
 
-        return NatsTransport(url, connect_timeout_s=1.0, reconnect_wait_s=0.2)
+        return NatsTransport(
+            url, connect_timeout_s=1.0, reconnect_wait_s=0.2, prefix=prefix, **options
+        )
     from busenergy.service.transports.mqtt import MqttTransport
 
-    return MqttTransport(url, connect_timeout_s=2.0, reconnect_wait_s=0.1, reconnect_max_s=0.5)
+    return MqttTransport(
+        url,
+        connect_timeout_s=2.0,
+        reconnect_wait_s=0.1,
+        reconnect_max_s=0.5,
+        prefix=prefix,
+        **options,
+    )
 
 
 def new_service(routes: RouteSet, history: pd.DataFrame) -> FleetService:
@@ -114,8 +124,8 @@ async def subscriber(kind: str, url: str, vehicle_id: str) -> AsyncIterator[Outp
 
             return cb
 
-        await nc.subscribe(f"busenergy.predictions.{vehicle_id}", cb=handler("predictions"))
-        await nc.subscribe(f"busenergy.trips.{vehicle_id}", cb=handler("trips"))
+        await nc.subscribe(f"{RUN_PREFIX}.predictions.{vehicle_id}", cb=handler("predictions"))
+        await nc.subscribe(f"{RUN_PREFIX}.trips.{vehicle_id}", cb=handler("trips"))
         await nc.flush()
         try:
             yield out
@@ -126,8 +136,8 @@ async def subscriber(kind: str, url: str, vehicle_id: str) -> AsyncIterator[Outp
 
     client = mqtt_client(url, unique_vehicle("test-sub"), 5.0)
     await client.__aenter__()
-    await client.subscribe(f"busenergy/predictions/{vehicle_id}", qos=1)
-    await client.subscribe(f"busenergy/trips/{vehicle_id}", qos=1)
+    await client.subscribe(f"{RUN_PREFIX}/predictions/{vehicle_id}", qos=1)
+    await client.subscribe(f"{RUN_PREFIX}/trips/{vehicle_id}", qos=1)
 
     async def read() -> None:
         async for m in client.messages:
@@ -193,7 +203,7 @@ async def case_ingest_ack_publish(
     await transport.start(service)
     try:
         async with subscriber(kind, url, vid) as out:
-            uplink = open_uplink(url)
+            uplink = open_uplink(url, prefix=RUN_PREFIX)
             try:  # the first batches one by one, each ack checked; the rest pipelined
                 acks = [
                     await uplink.deliver("telemetry", vid, encode_batch(b)) for b in batches[:5]
@@ -247,7 +257,7 @@ async def case_duplicates_and_reordering(
     await transport.start(service)
     try:
         async with subscriber(kind, url, vid) as out:
-            uplink = open_uplink(url)
+            uplink = open_uplink(url, prefix=RUN_PREFIX)
             try:  # pipelined, in exactly this order (one connection keeps the order)
                 sent = [
                     Item(i, 0.0, vid, batches[k].seq, encode_batch(batches[k]), 1)
@@ -287,7 +297,7 @@ async def case_malformed(kind: str, url: str, routes: RouteSet, history: pd.Data
     transport = transport_for(kind, url)
     await transport.start(service)
     try:
-        uplink = open_uplink(url)
+        uplink = open_uplink(url, prefix=RUN_PREFIX)
         try:
             first = await uplink.deliver("telemetry", vid, good)
             answers = [await uplink.deliver("telemetry", vid, payload) for payload in bad]
@@ -320,7 +330,7 @@ async def case_stopping_service(
     await transport.start(service)
     try:
         service.stop()
-        uplink = open_uplink(url)
+        uplink = open_uplink(url, prefix=RUN_PREFIX)
         try:
             ack = await uplink.deliver("telemetry", vid, encode_batch(batch))
             try:
@@ -362,7 +372,7 @@ async def case_broker_restart(
     transport = transport_for(kind, broker.url)
     await transport.start(service)
     settings = PublishSettings(speed=120.0, ack_timeout_s=1.0, give_up_s=20.0, retry_max_s=0.5)
-    uplink = open_uplink(broker.url, ack_timeout_s=settings.ack_timeout_s)
+    uplink = open_uplink(broker.url, ack_timeout_s=settings.ack_timeout_s, prefix=RUN_PREFIX)
     try:
         run = asyncio.create_task(publish_items(uplink, items, settings))
         await wait_for(lambda: service.health()["samples_processed"] > 500, what="a first part")

@@ -8,11 +8,12 @@ import json
 import httpx
 import pytest
 
+from busenergy.errors import InputError
 from busenergy.uplink import Ack, UplinkError, open_uplink
 from busenergy.uplink.http import HttpUplink
 from busenergy.uplink.mqtt import MqttUplink
 from busenergy.uplink.nats import NatsUplink
-from busenergy.uplink.protocol import check_vehicle_id, mqtt_topic, nats_subject
+from busenergy.uplink.protocol import check_prefix, check_vehicle_id, mqtt_topic, nats_subject
 from tests.uplink.brokers import free_port
 
 
@@ -192,3 +193,46 @@ async def test_mqtt_no_service_times_out_and_predictions(tmp_path):
         assert info.value.transient
         assert await up.deliver("trips", "bus7", b"x") == Ack("accepted", "bus7")
         await up.close()
+
+
+def test_subject_prefix_names_and_checks():
+    assert nats_subject("telemetry", "bus7", "depot2") == "depot2.telemetry.bus7"
+    assert mqtt_topic("trips", "bus7", "depot2") == "depot2/trips/bus7"
+    assert check_prefix("run_1-a") == "run_1-a"
+    for bad in ("", "a.b", "a/b", "a b", "*", ">", "+", "#"):
+        with pytest.raises(InputError, match="subject prefix"):
+            check_prefix(bad)
+    assert NatsUplink("nats://h:1", prefix="p1").prefix == "p1"
+    assert MqttUplink("mqtt://h:1", prefix="p1").response_topic.startswith("p1/ack/")
+    with pytest.raises(InputError):
+        open_uplink("nats://h:1", prefix="a.b")
+
+
+@pytest.mark.parametrize("kind", ["nats", "mqtt"])
+async def test_services_under_other_prefixes_do_not_answer(kind, tmp_path, routes, history_day):
+    """Two services on one broker, each under its own prefix: a sender reaches only its own
+    (the other one never sees the batch), so concurrent runs cannot answer each other."""
+    from tests.uplink import cases
+    from tests.uplink.brokers import private_broker, unique_vehicle
+
+    with private_broker(kind, tmp_path / kind) as broker:
+        services = {p: cases.new_service(routes, history_day) for p in ("pa", "pb")}
+        transports = {}
+        for p, svc in services.items():
+            t = cases.transport_for(kind, broker.url, prefix=p)
+            await t.start(svc)
+            transports[p] = t
+        vid = unique_vehicle()
+        batch = cases.batches_of(cases.day_of(vid, n_trips=1))[0]
+        try:
+            up = open_uplink(broker.url, ack_timeout_s=2.0, prefix="pa")
+            ack = await up.deliver("telemetry", vid, cases.encode_batch(batch))
+            await up.close()
+        finally:
+            for t in transports.values():
+                await t.stop()
+        assert ack.outcome == "accepted"
+        assert transports["pa"].stats.messages == 1
+        assert transports["pb"].stats.messages == 0
+        assert [v.vehicle_id for v in services["pa"].vehicles()] == [vid]
+        assert services["pb"].vehicles() == []

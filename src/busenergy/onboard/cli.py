@@ -10,6 +10,7 @@ input one line ``busenergy: error: ...`` on stderr and exit status 2.
 from __future__ import annotations
 
 import asyncio
+import functools
 import signal
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -31,10 +32,11 @@ DEFAULT_QUEUE = "onboard-queue.sqlite"
 DEFAULT_STORE = "onboard.sqlite"
 
 
-def open_uplink(url: str) -> Uplink:
+def open_uplink(url: str, prefix: str = "busenergy") -> Uplink:
     """The uplink for ``--to``: ``http://``, ``nats://``, ``mqtt://`` or ``memory://``.
 
     ``memory://`` accepts every message in memory and sends nothing (a dry run on the bench).
+    ``prefix`` is the first token of the broker subjects/topics (``--subject-prefix``).
     """
     if url.startswith("memory://"):
         from busenergy.onboard.uplink import MemoryUplink
@@ -42,7 +44,7 @@ def open_uplink(url: str) -> Uplink:
         return MemoryUplink()
     from busenergy.uplink import open_uplink as open_real
 
-    return open_real(url)
+    return open_real(url, prefix=prefix)
 
 
 def _source(
@@ -128,6 +130,7 @@ def run_onboard(
     drivetrain: bool = True,
     uplink_factory: Callable[[str], Uplink] | None = None,
     on_agent: Callable[[Any], None] | None = None,
+    subject_prefix: str = "busenergy",
 ) -> Any:
     """Run the on-board agent until its source ends (a log, a CSV) or SIGTERM/SIGINT.
 
@@ -167,6 +170,8 @@ def run_onboard(
         URL -> Uplink (default :func:`open_uplink`; tests inject a fake).
     on_agent : callable, optional
         Called with the agent before it runs (tests, a local display).
+    subject_prefix : str
+        First token of the broker subjects/topics (as the service's ``--subject-prefix``).
 
     Returns
     -------
@@ -187,7 +192,7 @@ def run_onboard(
         )
     if not queue_max_mb > 0:
         raise OnboardError(f"--queue-max-mb must be > 0, got {queue_max_mb}")
-    factory = uplink_factory or open_uplink
+    factory = uplink_factory or functools.partial(open_uplink, prefix=subject_prefix)
     with ExitStack() as stack:
         source = _source(
             vehicle_id, can_arg, can_interface, gps, csv, speed, route_id, dbc, drivetrain, stack
@@ -282,6 +287,14 @@ def onboard_cmd(
     drivetrain: Annotated[
         bool, typer.Option(help="The bus sends traction-inverter voltage and current.")
     ] = True,
+    subject_prefix: Annotated[
+        str,
+        typer.Option(
+            "--subject-prefix",
+            envvar="BUSENERGY_SUBJECT_PREFIX",
+            help="First token of the NATS subjects / MQTT topics (as the service's).",
+        ),
+    ] = "busenergy",
 ) -> None:
     """Run the bus side: CAN/GPS (or a CSV) in, predictions or telemetry out via a disk queue."""
     with _errors():
@@ -301,6 +314,7 @@ def onboard_cmd(
             queue_max_mb=queue_max_mb,
             dbc=dbc,
             drivetrain=drivetrain,
+            subject_prefix=subject_prefix,
         )
     print(
         f"onboard: {c.samples:,} samples, {c.predictions:,} predictions, {c.trips} trips; "

@@ -46,6 +46,14 @@ def serve_cmd(
             "--mqtt", envvar="BUSENERGY_MQTT", help="Also take telemetry from this MQTT URL."
         ),
     ] = None,
+    subject_prefix: Annotated[
+        str,
+        typer.Option(
+            "--subject-prefix",
+            envvar="BUSENERGY_SUBJECT_PREFIX",
+            help="First token of the NATS subjects / MQTT topics (busenergy.telemetry.<id>).",
+        ),
+    ] = "busenergy",
     stale_after: Annotated[
         float,
         typer.Option(
@@ -141,6 +149,7 @@ def serve_cmd(
                 port=port,
                 nats_url=nats,
                 mqtt_url=mqtt,
+                subject_prefix=subject_prefix,
                 service=ServiceSettings(
                     order=OrderSettings(window=reorder_window, wait_s=reorder_wait),
                     stale_after_s=stale_after,

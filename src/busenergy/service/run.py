@@ -36,6 +36,7 @@ from busenergy.engine import EngineSettings
 from busenergy.errors import InputError
 from busenergy.service.api import ApiSettings
 from busenergy.service.core import FleetService, ServiceSettings
+from busenergy.uplink.protocol import PREFIX, check_prefix
 
 log = logging.getLogger("busenergy.serve")
 
@@ -76,6 +77,8 @@ class ServeConfig:
         Port to listen on (0: a free one, logged) [1].
     nats_url, mqtt_url : str or None
         Brokers to take telemetry from and publish predictions to (None: not used).
+    subject_prefix : str
+        First token of the broker subjects/topics (default ``busenergy``).
     service : ServiceSettings
         Reorder window, stale time, stream buffers.
     engine : EngineSettings
@@ -98,6 +101,7 @@ class ServeConfig:
     port: int = 8080
     nats_url: str | None = None
     mqtt_url: str | None = None
+    subject_prefix: str = PREFIX
     service: ServiceSettings = field(default_factory=ServiceSettings)
     engine: EngineSettings = field(default_factory=EngineSettings)
     api: ApiSettings = field(default_factory=ApiSettings)
@@ -116,6 +120,7 @@ class ServeConfig:
                 raise InputError(
                     f"{option} {url!r}: expected a URL such as {option[2:]}://HOST:PORT"
                 )
+        check_prefix(self.subject_prefix)
         if not self.tick_s > 0.0 or not self.shutdown_timeout_s > 0.0:
             raise InputError("tick_s and shutdown_timeout_s must be > 0 s")
         if self.log_level not in LOG_LEVELS:
@@ -160,11 +165,21 @@ def _make_transports(config: ServeConfig) -> list[tuple[str, Transport]]:
     if config.nats_url is not None:
         from busenergy.service.transports import nats as nats_transport
 
-        out.append((f"NATS {config.nats_url}", nats_transport.TRANSPORT(config.nats_url)))
+        out.append(
+            (
+                f"NATS {config.nats_url}",
+                nats_transport.TRANSPORT(config.nats_url, prefix=config.subject_prefix),
+            )
+        )
     if config.mqtt_url is not None:
         from busenergy.service.transports import mqtt as mqtt_transport
 
-        out.append((f"MQTT {config.mqtt_url}", mqtt_transport.TRANSPORT(config.mqtt_url)))
+        out.append(
+            (
+                f"MQTT {config.mqtt_url}",
+                mqtt_transport.TRANSPORT(config.mqtt_url, prefix=config.subject_prefix),
+            )
+        )
     return out
 
 

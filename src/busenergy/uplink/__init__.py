@@ -17,6 +17,7 @@ from urllib.parse import urlsplit
 from busenergy.uplink.protocol import (
     DELIVERED,
     KINDS,
+    PREFIX,
     Ack,
     AckingUplink,
     Uplink,
@@ -33,6 +34,7 @@ def open_uplink(
     url: str,
     ack_timeout_s: float = 5.0,
     max_in_flight: int = 16,
+    prefix: str = PREFIX,
 ) -> AckingUplink:
     """The uplink for ``url``; it connects on the first send.
 
@@ -46,6 +48,8 @@ def open_uplink(
     max_in_flight : int
         Concurrent sends the caller makes at most (HTTP connections, MQTT in-flight
         messages) [1].
+    prefix : str
+        First token of the broker subjects/topics (``--subject-prefix``; not used by HTTP).
 
     Returns
     -------
@@ -71,15 +75,18 @@ def open_uplink(
     if parts.scheme == "nats":
         from busenergy.uplink.nats import NatsUplink
 
-        return NatsUplink(url, ack_timeout_s=ack_timeout_s)
+        return NatsUplink(url, ack_timeout_s=ack_timeout_s, prefix=prefix)
     from busenergy.uplink.mqtt import MqttUplink
 
-    return MqttUplink(url, ack_timeout_s=ack_timeout_s, max_inflight=max(20, max_in_flight))
+    return MqttUplink(
+        url, ack_timeout_s=ack_timeout_s, max_inflight=max(20, max_in_flight), prefix=prefix
+    )
 
 
 __all__ = [
     "DELIVERED",
     "KINDS",
+    "PREFIX",
     "SCHEMES",
     "Ack",
     "AckingUplink",

@@ -42,6 +42,14 @@ def publish_cmd(
     ack_timeout: Annotated[
         float, typer.Option(help="Seconds to wait for each acknowledgement before resending.")
     ] = 5.0,
+    subject_prefix: Annotated[
+        str,
+        typer.Option(
+            "--subject-prefix",
+            envvar="BUSENERGY_SUBJECT_PREFIX",
+            help="First token of the NATS subjects / MQTT topics (as the service's).",
+        ),
+    ] = "busenergy",
     decimals: Annotated[
         str,
         typer.Option(
@@ -78,7 +86,9 @@ def publish_cmd(
             )
         except ValueError as exc:
             raise UsageFailure(str(exc)) from None
-        uplink = open_uplink(to, ack_timeout_s=settings.ack_timeout_s, max_in_flight=window)
+        uplink = open_uplink(
+            to, ack_timeout_s=settings.ack_timeout_s, max_in_flight=window, prefix=subject_prefix
+        )
         table = _read(files)
         total = len(table)
         bar = Progress(

@@ -22,7 +22,14 @@ from typing import TYPE_CHECKING
 from urllib.parse import unquote, urlsplit
 
 from busenergy.errors import InputError
-from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, check_kind, mqtt_topic
+from busenergy.uplink.protocol import (
+    PREFIX,
+    Ack,
+    UplinkError,
+    check_kind,
+    check_prefix,
+    mqtt_topic,
+)
 
 if TYPE_CHECKING:
     import aiomqtt
@@ -78,9 +85,9 @@ def mqtt_client(
     return client
 
 
-def ack_topic(client_id: str) -> str:
+def ack_topic(client_id: str, prefix: str = PREFIX) -> str:
     """The response topic of an uplink's client, ``busenergy/ack/<client id>``."""
-    return f"{PREFIX}/ack/{client_id}"
+    return f"{prefix}/ack/{client_id}"
 
 
 class MqttUplink:
@@ -99,6 +106,8 @@ class MqttUplink:
     max_inflight : int
         QoS 1 messages unacknowledged by the broker at most (Mosquitto's default
         ``max_inflight_messages`` is 20) [1].
+    prefix : str
+        First level of the topics (``--subject-prefix``; default ``busenergy``).
     """
 
     #: One connection: messages arrive in the order sent.
@@ -111,6 +120,7 @@ class MqttUplink:
         connect_timeout_s: float = 5.0,
         client_id: str | None = None,
         max_inflight: int = 20,
+        prefix: str = PREFIX,
     ) -> None:
         parse_mqtt_url(url)
         if ack_timeout_s <= 0 or connect_timeout_s <= 0:
@@ -119,7 +129,8 @@ class MqttUplink:
         self.ack_timeout_s = ack_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.client_id = client_id or f"busenergy-uplink-{uuid.uuid4().hex[:12]}"
-        self.response_topic = ack_topic(self.client_id)
+        self.prefix = check_prefix(prefix)
+        self.response_topic = ack_topic(self.client_id, self.prefix)
         self.max_inflight = max_inflight
         self._client: aiomqtt.Client | None = None
         self._reader: asyncio.Task[None] | None = None
@@ -216,7 +227,7 @@ class MqttUplink:
         from paho.mqtt.properties import Properties
 
         check_kind(kind)
-        topic = mqtt_topic(kind, vehicle_id)
+        topic = mqtt_topic(kind, vehicle_id, self.prefix)
         client = await self._connection()
         if kind != "telemetry":
             try:
@@ -247,7 +258,7 @@ class MqttUplink:
                 raise UplinkError(
                     f"no acknowledgement for {topic} from the service at {self.url} within "
                     f"{self.ack_timeout_s:g} s; check that busenergy serve runs with "
-                    f"--mqtt {self.url}"
+                    f"--mqtt {self.url} and --subject-prefix {self.prefix}"
                 ) from None
         finally:
             self._waiting.pop(corr, None)

@@ -20,7 +20,14 @@ import asyncio
 import logging
 from typing import TYPE_CHECKING
 
-from busenergy.uplink.protocol import Ack, UplinkError, check_kind, nats_subject
+from busenergy.uplink.protocol import (
+    PREFIX,
+    Ack,
+    UplinkError,
+    check_kind,
+    check_prefix,
+    nats_subject,
+)
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
@@ -43,6 +50,8 @@ class NatsUplink:
         Pause between reconnection attempts once connected [s].
     name : str
         Connection name shown by the server's monitoring.
+    prefix : str
+        First token of the subjects (``--subject-prefix``; default ``busenergy``).
     """
 
     #: One connection: messages arrive in the order sent.
@@ -55,6 +64,7 @@ class NatsUplink:
         connect_timeout_s: float = 2.0,
         reconnect_wait_s: float = 0.25,
         name: str = "busenergy-uplink",
+        prefix: str = PREFIX,
     ) -> None:
         if ack_timeout_s <= 0 or connect_timeout_s <= 0 or reconnect_wait_s <= 0:
             raise ValueError("ack_timeout_s, connect_timeout_s and reconnect_wait_s must be > 0")
@@ -63,6 +73,7 @@ class NatsUplink:
         self.connect_timeout_s = connect_timeout_s
         self.reconnect_wait_s = reconnect_wait_s
         self.name = name
+        self.prefix = check_prefix(prefix)
         self._nc: Client | None = None
         self._lost: asyncio.Future[None] | None = None
         self._lock: asyncio.Lock | None = None
@@ -133,7 +144,7 @@ class NatsUplink:
         from nats import errors
 
         check_kind(kind)
-        subject = nats_subject(kind, vehicle_id)
+        subject = nats_subject(kind, vehicle_id, self.prefix)
         nc, lost = await self._connection()
         try:
             if kind != "telemetry":
@@ -152,7 +163,7 @@ class NatsUplink:
         except errors.NoRespondersError:
             raise UplinkError(
                 f"no service takes telemetry on {subject} at {self.url}; check that "
-                f"busenergy serve runs with --nats {self.url}"
+                f"busenergy serve runs with --nats {self.url} and --subject-prefix {self.prefix}"
             ) from None
         except (TimeoutError, errors.TimeoutError, errors.FlushTimeoutError):
             raise UplinkError(

@@ -13,6 +13,10 @@ predictions        ``busenergy.predictions.<vehicle_id>`` ``busenergy/prediction
 trips (+)          ``busenergy.trips.<vehicle_id>``      ``busenergy/trips/<vehicle_id>``
 =================  ====================================  ===================================
 
+``busenergy`` is the default prefix: ``--subject-prefix`` (``BUSENERGY_SUBJECT_PREFIX``) of
+serve, publish and onboard replaces it, e.g. ``depot2.telemetry.<vehicle_id>``, so that
+deployments or test runs sharing one broker cannot answer each other.
+
 Payloads are protobuf (``proto/busenergy/v1``): a ``TelemetryBatch`` on telemetry, a
 ``PredictionBatch`` with only ``predictions`` set on predictions, and a ``PredictionBatch``
 with only ``trips`` set on trips.
@@ -45,14 +49,20 @@ import json
 from dataclasses import dataclass
 from typing import Any, Final, Protocol
 
-from busenergy.errors import BusEnergyError
+from busenergy.errors import BusEnergyError, InputError
 
 #: Message kinds a sender sends: raw telemetry batches, predictions (a bus running the
 #: engine on board) and trips that ended (idem).
 KINDS: Final[tuple[str, ...]] = ("telemetry", "predictions", "trips")
 
-#: First token of every subject and topic.
+#: First token of every subject and topic by default (``--subject-prefix`` changes it).
 PREFIX: Final = "busenergy"
+
+#: The environment variable of ``--subject-prefix`` (serve, publish, onboard).
+PREFIX_ENV: Final = "BUSENERGY_SUBJECT_PREFIX"
+
+#: Characters a subject prefix may hold (one NATS token, one MQTT topic level).
+_PREFIX_CHARS: Final = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_")
 
 #: Ack outcomes that mean "the service has the batch" (it will not be lost by the service):
 #: ``late`` is included: the service took it and set it aside (its place in the vehicle's
@@ -209,22 +219,37 @@ def check_vehicle_id(vehicle_id: str) -> None:
         )
 
 
-def nats_subject(kind: str, vehicle_id: str) -> str:
+def check_prefix(prefix: str) -> str:
+    """Return ``prefix`` when it can be the first subject token / topic level; else InputError.
+
+    A prefix other than :data:`PREFIX` keeps several deployments (or test runs) on one
+    broker apart: each service subscribes, and each sender sends, under its own prefix.
+    """
+    if not prefix or not _PREFIX_CHARS.issuperset(prefix):
+        raise InputError(
+            f"subject prefix {prefix!r} must be one non-empty word of letters, digits, '-' "
+            f"and '_' (it is one NATS subject token and one MQTT topic level); default {PREFIX}"
+        )
+    return prefix
+
+
+def nats_subject(kind: str, vehicle_id: str, prefix: str = PREFIX) -> str:
     """The NATS subject of a kind and vehicle, e.g. ``busenergy.telemetry.bus7``."""
     check_kind(kind)
-    return f"{PREFIX}.{kind}.{vehicle_id}"
+    return f"{prefix}.{kind}.{vehicle_id}"
 
 
-def mqtt_topic(kind: str, vehicle_id: str) -> str:
+def mqtt_topic(kind: str, vehicle_id: str, prefix: str = PREFIX) -> str:
     """The MQTT topic of a kind and vehicle, e.g. ``busenergy/telemetry/bus7``."""
     check_kind(kind)
-    return f"{PREFIX}/{kind}/{vehicle_id}"
+    return f"{prefix}/{kind}/{vehicle_id}"
 
 
 __all__ = [
     "DELIVERED",
     "KINDS",
     "PREFIX",
+    "PREFIX_ENV",
     "REJECTED",
     "UNAVAILABLE",
     "Ack",
@@ -232,6 +257,7 @@ __all__ = [
     "Uplink",
     "UplinkError",
     "check_kind",
+    "check_prefix",
     "check_vehicle_id",
     "mqtt_topic",
     "nats_subject",

@@ -44,7 +44,7 @@ from busenergy.service.transports._common import (
     unregister_stats,
 )
 from busenergy.uplink.mqtt import mqtt_client, parse_mqtt_url
-from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, mqtt_topic
+from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, check_prefix, mqtt_topic
 
 if TYPE_CHECKING:
     import aiomqtt
@@ -54,7 +54,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("busenergy.service.mqtt")
 
-#: What the transport subscribes to (without a shared-subscription group).
+#: What the transport subscribes to (default prefix, without a shared-subscription group).
 TELEMETRY_TOPIC = f"{PREFIX}/telemetry/+"
 
 
@@ -81,6 +81,8 @@ class MqttTransport:
         Prediction/trip messages waiting to be published at most [1].
     max_inflight : int
         QoS 1 messages this client has unacknowledged by the broker at most [1].
+    prefix : str
+        First level of the topics (``--subject-prefix``; default ``busenergy``).
     """
 
     transport = "mqtt"
@@ -99,9 +101,12 @@ class MqttTransport:
         ack_qos: int = 1,
         outbox: int = 20_000,
         max_inflight: int = 20,
+        prefix: str = PREFIX,
     ) -> None:
         parse_mqtt_url(url)
         self.url = url
+        self.prefix = check_prefix(prefix)
+        telemetry = mqtt_topic("telemetry", "+", self.prefix)
         if predictions_qos not in (0, 1, 2) or ack_qos not in (0, 1, 2):
             raise InputError("predictions_qos and ack_qos must be 0, 1 or 2")
         if not 0 < reconnect_wait_s <= reconnect_max_s or connect_timeout_s <= 0:
@@ -111,7 +116,7 @@ class MqttTransport:
         if connect_attempts < 1:
             raise InputError(f"connect_attempts must be >= 1, got {connect_attempts}")
         self.group = group
-        self.topic = f"$share/{group}/{TELEMETRY_TOPIC}" if group else TELEMETRY_TOPIC
+        self.topic = f"$share/{group}/{telemetry}" if group else telemetry
         self.client_id = client_id or f"busenergy-serve-{uuid.uuid4().hex[:10]}"
         self.connect_timeout_s = connect_timeout_s
         self.connect_attempts = connect_attempts
@@ -300,14 +305,16 @@ class MqttTransport:
     def on_predictions(self, vehicle_id: str, predictions: list[Prediction]) -> None:
         """Queue one PredictionBatch on ``busenergy/predictions/<vehicle_id>``."""
         self._outbox.put(
-            mqtt_topic("predictions", vehicle_id),
+            mqtt_topic("predictions", vehicle_id, self.prefix),
             encode_predictions(predictions),
             self.predictions_qos,
         )
 
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``busenergy/trips/<vehicle_id>`` (QoS 1)."""
-        self._outbox.put(mqtt_topic("trips", summary.vehicle_id), encode_trip(summary), 1)
+        self._outbox.put(
+            mqtt_topic("trips", summary.vehicle_id, self.prefix), encode_trip(summary), 1
+        )
 
     async def _publish(self, topic: str, payload: bytes, qos: int) -> None:
         client = self._client

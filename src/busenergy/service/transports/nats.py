@@ -41,7 +41,7 @@ from busenergy.service.transports._common import (
     register_stats,
     unregister_stats,
 )
-from busenergy.uplink.protocol import PREFIX, UplinkError, nats_subject
+from busenergy.uplink.protocol import PREFIX, UplinkError, check_prefix, nats_subject
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
@@ -53,7 +53,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("busenergy.service.nats")
 
-#: What the transport subscribes to.
+#: What the transport subscribes to (with the default prefix).
 TELEMETRY_SUBJECT = f"{PREFIX}.telemetry.*"
 
 
@@ -87,6 +87,8 @@ class NatsTransport:
         Outputs nats-py buffers while reconnecting [bytes].
     outbox : int
         Prediction/trip messages waiting to be published at most [1].
+    prefix : str
+        First token of the subjects (``--subject-prefix``; default ``busenergy``).
     """
 
     transport = "nats"
@@ -102,8 +104,11 @@ class NatsTransport:
         reconnect_wait_s: float = 0.5,
         pending_bytes: int = 4 * 1024 * 1024,
         outbox: int = 20_000,
+        prefix: str = PREFIX,
     ) -> None:
         self.url = check_nats_url(url)
+        self.prefix = check_prefix(prefix)
+        self.subject = nats_subject("telemetry", "*", self.prefix)
         if connect_timeout_s <= 0 or reconnect_wait_s <= 0:
             raise InputError("connect_timeout_s and reconnect_wait_s must be > 0 s")
         if connect_attempts < 1:
@@ -184,14 +189,14 @@ class NatsTransport:
             ) from None
         nc.options["max_reconnect_attempts"] = -1
         self._nc = nc
-        self._sub = await nc.subscribe(TELEMETRY_SUBJECT, queue=self.queue, cb=self._on_message)
+        self._sub = await nc.subscribe(self.subject, queue=self.queue, cb=self._on_message)
         await nc.flush()
         self._outbox.start(self._publish)
         service.listeners.append(self)
         register_stats(service, self._collector)
         log.info(
             "nats: taking telemetry on %s at %s%s",
-            TELEMETRY_SUBJECT,
+            self.subject,
             self.url,
             f" (queue group {self.queue})" if self.queue else "",
         )
@@ -250,11 +255,15 @@ class NatsTransport:
     # ------------------------------------------------------------------ outputs
     def on_predictions(self, vehicle_id: str, predictions: list[Prediction]) -> None:
         """Queue one PredictionBatch on ``busenergy.predictions.<vehicle_id>``."""
-        self._outbox.put(nats_subject("predictions", vehicle_id), encode_predictions(predictions))
+        self._outbox.put(
+            nats_subject("predictions", vehicle_id, self.prefix), encode_predictions(predictions)
+        )
 
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``busenergy.trips.<vehicle_id>``."""
-        self._outbox.put(nats_subject("trips", summary.vehicle_id), encode_trip(summary))
+        self._outbox.put(
+            nats_subject("trips", summary.vehicle_id, self.prefix), encode_trip(summary)
+        )
 
     async def _publish(self, subject: str, payload: bytes, qos: int) -> None:
         nc = self._nc
