@@ -478,10 +478,11 @@ def _register_live_commands() -> None:
     """The live system's commands live beside their layers (each imports its heavy
     dependencies only when run); they are registered here."""
     from busenergy.onboard.cli import register as register_onboard
+    from busenergy.security.cli import register as register_security
     from busenergy.service.cli import register as register_serve
     from busenergy.uplink.cli import register as register_publish
 
-    for register in (register_serve, register_publish, register_onboard):
+    for register in (register_serve, register_publish, register_onboard, register_security):
         register(app)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from urllib.parse import urlsplit
 
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth
 from busenergy.uplink.protocol import (
     DELIVERED,
     KINDS,
@@ -27,7 +28,7 @@ from busenergy.uplink.protocol import (
 )
 
 #: URL schemes :func:`open_uplink` takes.
-SCHEMES: tuple[str, ...] = ("http", "https", "nats", "mqtt")
+SCHEMES: tuple[str, ...] = ("http", "https", "nats", "tls", "mqtt", "mqtts")
 
 
 def open_uplink(
@@ -35,6 +36,8 @@ def open_uplink(
     ack_timeout_s: float = 5.0,
     max_in_flight: int = 16,
     prefix: str = PREFIX,
+    auth: BrokerAuth = NO_AUTH,
+    token: str | None = None,
 ) -> AckingUplink:
     """The uplink for ``url``; it connects on the first send.
 
@@ -50,6 +53,10 @@ def open_uplink(
         messages) [1].
     prefix : str
         First token of the broker subjects/topics (``--subject-prefix``; not used by HTTP).
+    auth : BrokerAuth
+        Broker credentials and TLS (:mod:`busenergy.uplink.auth`; HTTP uses its CA bundle).
+    token : str, optional
+        The service's write token for ``http(s)://`` (``Authorization: Bearer``).
 
     Returns
     -------
@@ -71,15 +78,25 @@ def open_uplink(
     if parts.scheme in ("http", "https"):
         from busenergy.uplink.http import HttpUplink
 
-        return HttpUplink(url, ack_timeout_s=ack_timeout_s, max_connections=max_in_flight)
-    if parts.scheme == "nats":
+        return HttpUplink(
+            url,
+            ack_timeout_s=ack_timeout_s,
+            max_connections=max_in_flight,
+            token=token,
+            verify=auth.ssl_context() if auth.tls_ca is not None else None,
+        )
+    if parts.scheme in ("nats", "tls"):
         from busenergy.uplink.nats import NatsUplink
 
-        return NatsUplink(url, ack_timeout_s=ack_timeout_s, prefix=prefix)
+        return NatsUplink(url, ack_timeout_s=ack_timeout_s, prefix=prefix, auth=auth)
     from busenergy.uplink.mqtt import MqttUplink
 
     return MqttUplink(
-        url, ack_timeout_s=ack_timeout_s, max_inflight=max(20, max_in_flight), prefix=prefix
+        url,
+        ack_timeout_s=ack_timeout_s,
+        max_inflight=max(20, max_in_flight),
+        prefix=prefix,
+        auth=auth,
     )
 
 
@@ -90,6 +107,7 @@ __all__ = [
     "SCHEMES",
     "Ack",
     "AckingUplink",
+    "BrokerAuth",
     "Uplink",
     "UplinkError",
     "mqtt_topic",

@@ -12,6 +12,7 @@ saying so).
 
 from __future__ import annotations
 
+import ssl
 from typing import TYPE_CHECKING, Any
 
 from busenergy.uplink.protocol import Ack, UplinkError, check_kind
@@ -39,6 +40,11 @@ class HttpUplink:
         Connections kept open to the service (concurrent requests) [1].
     transport : httpx.AsyncBaseTransport, optional
         Injected transport (``httpx.MockTransport`` in tests).
+    token : str, optional
+        The service's write token (``busenergy serve --write-token``), sent as
+        ``Authorization: Bearer <token>``.
+    verify : ssl.SSLContext, optional
+        TLS context checking an ``https://`` service's certificate (default: the system's).
     """
 
     #: Concurrent requests travel on several connections and may overtake each other.
@@ -50,6 +56,8 @@ class HttpUplink:
         ack_timeout_s: float = 5.0,
         max_connections: int = 16,
         transport: httpx.AsyncBaseTransport | None = None,
+        token: str | None = None,
+        verify: ssl.SSLContext | None = None,
     ) -> None:
         if ack_timeout_s <= 0:
             raise ValueError(f"ack_timeout_s must be > 0 s, got {ack_timeout_s}")
@@ -57,6 +65,8 @@ class HttpUplink:
         self.ack_timeout_s = ack_timeout_s
         self.max_connections = max_connections
         self._transport = transport
+        self._token = token
+        self._verify = verify
         self._client: httpx.AsyncClient | None = None
         self._closed = False
 
@@ -64,6 +74,9 @@ class HttpUplink:
         import httpx
 
         if self._client is None:
+            headers = {"content-type": PROTOBUF, "accept": "application/json"}
+            if self._token:
+                headers["authorization"] = f"Bearer {self._token}"
             self._client = httpx.AsyncClient(
                 base_url=self.url,
                 timeout=httpx.Timeout(self.ack_timeout_s),
@@ -72,7 +85,8 @@ class HttpUplink:
                     max_keepalive_connections=self.max_connections,
                 ),
                 transport=self._transport,
-                headers={"content-type": PROTOBUF, "accept": "application/json"},
+                headers=headers,
+                verify=self._verify if self._verify is not None else True,
             )
         return self._client
 

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 from urllib.parse import unquote, urlsplit
 
 from busenergy.errors import InputError
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
 from busenergy.uplink.protocol import (
     PREFIX,
     Ack,
@@ -40,15 +41,21 @@ log = logging.getLogger("busenergy.uplink.mqtt")
 def parse_mqtt_url(url: str) -> tuple[str, int, str | None, str | None]:
     """``mqtt://[user[:password]@]host[:port]`` -> (host, port, user, password).
 
-    Raises :class:`~busenergy.errors.InputError` for another scheme or no host.
+    ``mqtts://`` is MQTT over TLS (default port 8883). Raises
+    :class:`~busenergy.errors.InputError` for another scheme or no host.
     """
     parts = urlsplit(url)
-    if parts.scheme != "mqtt" or not parts.hostname:
-        raise InputError(f"{url!r} is not an MQTT URL; give e.g. mqtt://127.0.0.1:1883")
+    if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname:
+        raise InputError(
+            f"{redact_url(url)!r} is not an MQTT URL; give e.g. mqtt://127.0.0.1:1883 "
+            "(mqtts:// for TLS)"
+        )
     try:
-        port = parts.port or 1883
+        port = parts.port or (8883 if parts.scheme == "mqtts" else 1883)
     except ValueError:
-        raise InputError(f"{url!r} has a bad port; give e.g. mqtt://127.0.0.1:1883") from None
+        raise InputError(
+            f"{redact_url(url)!r} has a bad port; give e.g. mqtt://127.0.0.1:1883"
+        ) from None
     user = unquote(parts.username) if parts.username else None
     password = unquote(parts.password) if parts.password else None
     return parts.hostname, port, user, password
@@ -60,13 +67,22 @@ def mqtt_client(
     timeout_s: float,
     keepalive_s: int = 30,
     max_inflight: int = 20,
+    auth: BrokerAuth = NO_AUTH,
 ) -> aiomqtt.Client:
-    """An unconnected MQTT 5 client for ``url`` (make it on the running event loop)."""
+    """An unconnected MQTT 5 client for ``url`` (make it on the running event loop).
+
+    ``auth`` gives the user and password (else the URL's) and the TLS settings
+    (``mqtts://``, or a CA bundle / client certificate).
+    """
     import socket
 
     import aiomqtt
 
-    host, port, user, password = parse_mqtt_url(url)
+    host, port, _, _ = parse_mqtt_url(url)
+    user, password = auth.mqtt_credentials(url)
+    tls = None
+    if url.startswith("mqtts://") or auth.tls_ca is not None or auth.tls_cert is not None:
+        tls = auth.ssl_context()
     client = aiomqtt.Client(
         host,
         port,
@@ -80,13 +96,20 @@ def mqtt_client(
         logger=logging.getLogger("busenergy.mqtt.client"),
         # small request/answer messages: no Nagle delay (40 ms per answer otherwise)
         socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),),
+        tls_context=tls,
     )
     client.pending_calls_threshold = 10 * max_inflight  # aiomqtt warns above it
     return client
 
 
-def ack_topic(client_id: str, prefix: str = PREFIX) -> str:
-    """The response topic of an uplink's client, ``busenergy/ack/<client id>``."""
+def ack_topic(client_id: str, prefix: str = PREFIX, user: str | None = None) -> str:
+    """The response topic of an uplink's client, ``busenergy/ack/<client id>``.
+
+    With a broker user it is ``busenergy/ack/<user>/<client id>``: the ACL of
+    ``busenergy security mosquitto-config`` lets each user read only its own acks.
+    """
+    if user:
+        return f"{prefix}/ack/{user}/{client_id}"
     return f"{prefix}/ack/{client_id}"
 
 
@@ -108,6 +131,8 @@ class MqttUplink:
         ``max_inflight_messages`` is 20) [1].
     prefix : str
         First level of the topics (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        User, password and TLS settings.
     """
 
     #: One connection: messages arrive in the order sent.
@@ -121,16 +146,19 @@ class MqttUplink:
         client_id: str | None = None,
         max_inflight: int = 20,
         prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
     ) -> None:
         parse_mqtt_url(url)
         if ack_timeout_s <= 0 or connect_timeout_s <= 0:
             raise ValueError("ack_timeout_s and connect_timeout_s must be > 0 s")
-        self.url = url
+        self._url = url
+        self.url = redact_url(url)  # in messages; the password stays out of logs
         self.ack_timeout_s = ack_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.client_id = client_id or f"busenergy-uplink-{uuid.uuid4().hex[:12]}"
         self.prefix = check_prefix(prefix)
-        self.response_topic = ack_topic(self.client_id, self.prefix)
+        self.auth = auth
+        self.response_topic = ack_topic(self.client_id, self.prefix, auth.mqtt_credentials(url)[0])
         self.max_inflight = max_inflight
         self._client: aiomqtt.Client | None = None
         self._reader: asyncio.Task[None] | None = None
@@ -156,7 +184,11 @@ class MqttUplink:
             if self._client is not None:
                 return self._client
             client = mqtt_client(
-                self.url, self.client_id, self.connect_timeout_s, max_inflight=self.max_inflight
+                self._url,
+                self.client_id,
+                self.connect_timeout_s,
+                max_inflight=self.max_inflight,
+                auth=self.auth,
             )
             try:
                 await client.__aenter__()

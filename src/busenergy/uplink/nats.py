@@ -20,6 +20,7 @@ import asyncio
 import logging
 from typing import TYPE_CHECKING
 
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
 from busenergy.uplink.protocol import (
     PREFIX,
     Ack,
@@ -52,6 +53,8 @@ class NatsUplink:
         Connection name shown by the server's monitoring.
     prefix : str
         First token of the subjects (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        NKey seed / creds file or user and password, reply-subject prefix, TLS.
     """
 
     #: One connection: messages arrive in the order sent.
@@ -65,10 +68,13 @@ class NatsUplink:
         reconnect_wait_s: float = 0.25,
         name: str = "busenergy-uplink",
         prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
     ) -> None:
         if ack_timeout_s <= 0 or connect_timeout_s <= 0 or reconnect_wait_s <= 0:
             raise ValueError("ack_timeout_s, connect_timeout_s and reconnect_wait_s must be > 0")
-        self.url = url
+        self._url = url
+        self.url = redact_url(url)  # in messages; the password stays out of logs
+        self.auth = auth
         self.ack_timeout_s = ack_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.reconnect_wait_s = reconnect_wait_s
@@ -78,6 +84,8 @@ class NatsUplink:
         self._lost: asyncio.Future[None] | None = None
         self._lock: asyncio.Lock | None = None
         self._closed = False
+        #: Permission violations the server reported (sends it refused), newest last.
+        self.permission_errors: list[str] = []
 
     async def _connection(self) -> tuple[Client, asyncio.Future[None]]:
         import nats
@@ -104,11 +112,16 @@ class NatsUplink:
                 self._lost = asyncio.get_running_loop().create_future()
 
             async def on_error(exc: Exception) -> None:
-                log.debug("nats %s: %s", self.url, exc or type(exc).__name__)
+                text = str(exc)
+                if "permissions violation" in text.lower():
+                    self.permission_errors.append(text)
+                    log.warning("nats %s: %s", self.url, text)
+                    return
+                log.debug("nats %s: %s", self.url, text or type(exc).__name__)
 
             try:
                 nc = await nats.connect(
-                    self.url,
+                    self._url,
                     name=self.name,
                     connect_timeout=self.connect_timeout_s,
                     reconnect_time_wait=self.reconnect_wait_s,
@@ -117,8 +130,20 @@ class NatsUplink:
                     disconnected_cb=on_disconnect,
                     reconnected_cb=on_reconnect,
                     error_cb=on_error,
+                    **self.auth.nats_options(self._url),
                 )
-            except (TimeoutError, OSError, nats.errors.Error) as exc:
+            except nats.errors.Error as exc:
+                if "authorization" in str(exc).lower():
+                    raise UplinkError(
+                        f"NATS at {self.url} refused the credentials ({exc}); check "
+                        "--nats-creds / --nats-user / --nats-password",
+                        transient=False,
+                    ) from None
+                raise UplinkError(
+                    f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
+                    "check that nats-server runs there and the URL's host and port"
+                ) from None
+            except (TimeoutError, OSError) as exc:
                 raise UplinkError(
                     f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
                     "check that nats-server runs there and the URL's host and port"

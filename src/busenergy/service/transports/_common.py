@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
+    from busenergy.service.security import DeadLetter, IngestGuard
 
 log = logging.getLogger("busenergy.service.transports")
 
@@ -146,8 +147,9 @@ def ingest_message(
     data: bytes,
     stats: TransportStats,
     topic_vehicle_id: str | None = None,
+    guard: IngestGuard | None = None,
 ) -> Ack:
-    """Decode one telemetry message, submit it, and say what happened.
+    """Screen and decode one telemetry message, submit it, and say what happened.
 
     Parameters
     ----------
@@ -162,31 +164,53 @@ def ingest_message(
     topic_vehicle_id : str, optional
         The vehicle named by the subject or topic; a batch of another vehicle is rejected
         (it would be routed, and ordered, as the wrong bus).
+    guard : IngestGuard, optional
+        Size, plausibility and rate limits; refused messages become dead letters
+        (:mod:`busenergy.service.security`). Default: the limits' defaults, no rate limit.
 
     Returns
     -------
     Ack
         The ingest's outcome, ``rejected`` for a message that is not a valid batch (it is
-        counted by ``service.reject``), ``unavailable`` when the service cannot take it.
+        counted by ``service.reject`` and the guard's dead letters), ``unavailable`` when
+        the service cannot take it or the vehicle is over its rate (send again later).
     """
     from busenergy.wire import WireError, decode_batch
 
+    guard = guard if guard is not None else _default_guard()
     stats.messages += 1
-    try:
-        batch = decode_batch(data)
-    except WireError as exc:
+    where = f" on {transport} {topic_vehicle_id}" if topic_vehicle_id else ""
+
+    def refuse(reason: str, error: str, vehicle_id: str = "") -> None:
         stats.bad_messages += 1
-        where = f" on {transport} {topic_vehicle_id}" if topic_vehicle_id else ""
-        service.reject(transport, f"{exc}{where}")
+        service.reject(transport, f"{error}{where}")
+        guard.refuse(transport, reason, error, data, topic_vehicle_id or vehicle_id)
+
+    too_large = guard.check_size(len(data))
+    if too_large is not None:
+        refuse("too_large", too_large)
+        return Ack(REJECTED, error=too_large)
+    try:
+        batch = decode_batch(data, max_bytes=guard.limits.max_message_bytes)
+    except WireError as exc:
+        refuse("malformed", str(exc))
         return Ack(REJECTED, error=str(exc))
     if topic_vehicle_id is not None and topic_vehicle_id != batch.vehicle_id:
-        stats.bad_messages += 1
         reason = (
             f"batch of vehicle {batch.vehicle_id!r} sent on the topic of {topic_vehicle_id!r}; "
             "send each vehicle's telemetry on its own subject/topic"
         )
-        service.reject(transport, reason)
+        refuse("wrong_vehicle", reason, batch.vehicle_id)
         return Ack(REJECTED, batch.vehicle_id, batch.boot_id, batch.seq, reason)
+    implausible = guard.check_batch(batch)
+    if implausible is not None:
+        refuse("implausible", implausible, batch.vehicle_id)
+        return Ack(REJECTED, batch.vehicle_id, batch.boot_id, batch.seq, implausible)
+    over = guard.admit(batch.vehicle_id, len(batch.samples))
+    if over is not None:
+        stats.unavailable += 1
+        guard.refuse(transport, "rate_limited", over, data, batch.vehicle_id)
+        return Ack(UNAVAILABLE, batch.vehicle_id, batch.boot_id, batch.seq, over)
     try:
         outcome = service.submit(batch, transport)
     except BusEnergyError as exc:  # the service is stopping
@@ -205,6 +229,31 @@ def ingest_message(
             UNAVAILABLE, batch.vehicle_id, batch.boot_id, batch.seq, f"internal error: {exc}"
         )
     return Ack(outcome.value, batch.vehicle_id, batch.boot_id, batch.seq)
+
+
+_DEFAULT_GUARD: list[IngestGuard] = []
+
+
+def _default_guard() -> IngestGuard:
+    """A guard with the default limits, for callers that give none (no sinks, no rate)."""
+    if not _DEFAULT_GUARD:
+        from busenergy.service.security import IngestGuard
+
+        _DEFAULT_GUARD.append(IngestGuard())
+    return _DEFAULT_GUARD[0]
+
+
+def dead_letter_sink(
+    transport: str, outbox: Outbox, target: Callable[[str], str], qos: int = 1
+) -> Callable[[DeadLetter], None]:
+    """A guard sink publishing the dead letters of ``transport`` (and of the HTTP ingest)
+    through ``outbox`` on ``target(reason)``."""
+
+    def sink(letter: DeadLetter) -> None:
+        if letter.transport in (transport, "http", "ws"):
+            outbox.put(target(letter.reason), letter.to_json(), qos)
+
+    return sink
 
 
 def encode_predictions(predictions: list[Prediction]) -> bytes:

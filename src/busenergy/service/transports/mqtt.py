@@ -33,16 +33,19 @@ import uuid
 from typing import TYPE_CHECKING, Any
 
 from busenergy.errors import InputError
+from busenergy.service.security import IngestGuard, attach_guard
 from busenergy.service.transports._common import (
     Outbox,
     StatsCollector,
     TransportStats,
+    dead_letter_sink,
     encode_predictions,
     encode_trip,
     ingest_message,
     register_stats,
     unregister_stats,
 )
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
 from busenergy.uplink.mqtt import mqtt_client, parse_mqtt_url
 from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, check_prefix, mqtt_topic
 
@@ -83,6 +86,11 @@ class MqttTransport:
         QoS 1 messages this client has unacknowledged by the broker at most [1].
     prefix : str
         First level of the topics (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        The service's MQTT user, password and TLS (:mod:`busenergy.uplink.auth`).
+    guard : IngestGuard, optional
+        Limits and dead letters shared with the service's other transports (default: one
+        of this transport's own, :class:`~busenergy.service.security.IngestLimits`).
     """
 
     transport = "mqtt"
@@ -102,9 +110,14 @@ class MqttTransport:
         outbox: int = 20_000,
         max_inflight: int = 20,
         prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
+        guard: IngestGuard | None = None,
     ) -> None:
         parse_mqtt_url(url)
-        self.url = url
+        self._url = url
+        self.url = redact_url(url)  # in logs and /healthz
+        self.auth = auth
+        self.guard = guard if guard is not None else IngestGuard()
         self.prefix = check_prefix(prefix)
         telemetry = mqtt_topic("telemetry", "+", self.prefix)
         if predictions_qos not in (0, 1, 2) or ack_qos not in (0, 1, 2):
@@ -133,6 +146,9 @@ class MqttTransport:
         self._stopping = False
         self._outbox = Outbox("mqtt", self.stats, outbox, errors=self._errors())
         self._collector = StatsCollector("mqtt", self.stats, lambda: self.connected)
+        self._sink = dead_letter_sink(
+            "mqtt", self._outbox, lambda reason: f"{self.prefix}/deadletter/{reason}", 1
+        )
 
     @staticmethod
     def _errors() -> tuple[type[BaseException], ...]:
@@ -177,6 +193,8 @@ class MqttTransport:
         self._outbox.start(self._publish)
         service.listeners.append(self)
         register_stats(service, self._collector)
+        attach_guard(service, self.guard)
+        self.guard.sinks.append(self._sink)
         self._task = asyncio.get_running_loop().create_task(
             self._run(client), name="busenergy-mqtt-ingest"
         )
@@ -185,7 +203,11 @@ class MqttTransport:
     async def _connect(self) -> aiomqtt.Client:
         """One connection attempt: connected and subscribed, or an MqttError/OSError."""
         client = mqtt_client(
-            self.url, self.client_id, self.connect_timeout_s, max_inflight=self.max_inflight
+            self._url,
+            self.client_id,
+            self.connect_timeout_s,
+            max_inflight=self.max_inflight,
+            auth=self.auth,
         )
         await client.__aenter__()
         try:
@@ -244,6 +266,8 @@ class MqttTransport:
         service = self.service
         if service is not None and self in service.listeners:
             service.listeners.remove(self)
+        if self._sink in self.guard.sinks:
+            self.guard.sinks.remove(self._sink)
         client = self._client
         if client is not None:
             try:
@@ -273,7 +297,7 @@ class MqttTransport:
         vehicle_id = topic.rsplit("/", 1)[-1]
         payload = message.payload
         data = payload if isinstance(payload, bytes | bytearray) else str(payload).encode()
-        ack = ingest_message(service, "mqtt", bytes(data), self.stats, vehicle_id)
+        ack = ingest_message(service, "mqtt", bytes(data), self.stats, vehicle_id, self.guard)
         props = message.properties
         response_topic = getattr(props, "ResponseTopic", None) if props is not None else None
         if response_topic:

@@ -31,16 +31,19 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 from busenergy.errors import InputError
+from busenergy.service.security import IngestGuard, attach_guard
 from busenergy.service.transports._common import (
     Outbox,
     StatsCollector,
     TransportStats,
+    dead_letter_sink,
     encode_predictions,
     encode_trip,
     ingest_message,
     register_stats,
     unregister_stats,
 )
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
 from busenergy.uplink.protocol import PREFIX, UplinkError, check_prefix, nats_subject
 
 if TYPE_CHECKING:
@@ -61,7 +64,10 @@ def check_nats_url(url: str) -> str:
     """Return ``url`` when it is a ``nats://`` (or ``tls://``) URL; else InputError."""
     parts = urlsplit(url)
     if parts.scheme not in ("nats", "tls") or not parts.hostname:
-        raise InputError(f"--nats {url!r} is not a NATS URL; give e.g. nats://127.0.0.1:4222")
+        raise InputError(
+            f"--nats {redact_url(url)!r} is not a NATS URL; give e.g. nats://127.0.0.1:4222 "
+            "(tls:// for TLS)"
+        )
     return url
 
 
@@ -89,6 +95,11 @@ class NatsTransport:
         Prediction/trip messages waiting to be published at most [1].
     prefix : str
         First token of the subjects (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        The service's NATS credentials and TLS (:mod:`busenergy.uplink.auth`).
+    guard : IngestGuard, optional
+        Limits and dead letters shared with the service's other transports (default: one
+        of this transport's own, :class:`~busenergy.service.security.IngestLimits`).
     """
 
     transport = "nats"
@@ -105,8 +116,13 @@ class NatsTransport:
         pending_bytes: int = 4 * 1024 * 1024,
         outbox: int = 20_000,
         prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
+        guard: IngestGuard | None = None,
     ) -> None:
-        self.url = check_nats_url(url)
+        self._url = check_nats_url(url)
+        self.url = redact_url(url)  # in logs and /healthz
+        self.auth = auth
+        self.guard = guard if guard is not None else IngestGuard()
         self.prefix = check_prefix(prefix)
         self.subject = nats_subject("telemetry", "*", self.prefix)
         if connect_timeout_s <= 0 or reconnect_wait_s <= 0:
@@ -129,6 +145,9 @@ class NatsTransport:
         )
         self._outbox = Outbox("nats", self.stats, outbox, errors=self._errors)
         self._collector = StatsCollector("nats", self.stats, lambda: self.connected)
+        self._sink = dead_letter_sink(
+            "nats", self._outbox, lambda reason: f"{self.prefix}.deadletter.{reason}", 0
+        )
 
     @staticmethod
     def _publish_errors() -> tuple[type[BaseException], ...]:
@@ -172,7 +191,7 @@ class NatsTransport:
         try:
             # a finite number of attempts now; once connected, reconnect forever (below)
             nc = await nats.connect(
-                self.url,
+                self._url,
                 name=self.name,
                 connect_timeout=self.connect_timeout_s,
                 reconnect_time_wait=self.reconnect_wait_s,
@@ -181,11 +200,13 @@ class NatsTransport:
                 error_cb=on_error,
                 disconnected_cb=on_disconnect,
                 reconnected_cb=on_reconnect,
+                **self.auth.nats_options(self._url),
             )
         except (TimeoutError, OSError, nats.errors.Error) as exc:
             raise UplinkError(
                 f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
-                "check that nats-server is running there and the URL's host and port"
+                "check that nats-server is running there, the URL's host and port, and the "
+                "credentials (--nats-creds / --nats-user / --nats-password)"
             ) from None
         nc.options["max_reconnect_attempts"] = -1
         self._nc = nc
@@ -194,6 +215,8 @@ class NatsTransport:
         self._outbox.start(self._publish)
         service.listeners.append(self)
         register_stats(service, self._collector)
+        attach_guard(service, self.guard)
+        self.guard.sinks.append(self._sink)
         log.info(
             "nats: taking telemetry on %s at %s%s",
             self.subject,
@@ -213,6 +236,8 @@ class NatsTransport:
         service = self.service
         if service is not None and self in service.listeners:
             service.listeners.remove(self)
+        if self._sink in self.guard.sinks:
+            self.guard.sinks.remove(self._sink)
         sub, self._sub = self._sub, None
         if sub is not None and nc.is_connected:
             try:
@@ -239,7 +264,7 @@ class NatsTransport:
         if service is None:
             return
         vehicle_id = msg.subject.rsplit(".", 1)[-1]
-        ack = ingest_message(service, "nats", msg.data, self.stats, vehicle_id)
+        ack = ingest_message(service, "nats", msg.data, self.stats, vehicle_id, self.guard)
         if msg.reply:
             nc = self._nc
             try:
