@@ -21,6 +21,7 @@ import typer
 
 from busenergy.console import errors as _errors
 from busenergy.onboard.uplink import OnboardError, Uplink
+from busenergy.uplink.auth import DEFAULT_INBOX, NO_AUTH, BrokerAuth
 
 #: ``--can-interface`` values: a recorded log, or a python-can interface.
 CAN_INTERFACES: tuple[str, ...] = ("log", "socketcan", "virtual")
@@ -32,11 +33,17 @@ DEFAULT_QUEUE = "onboard-queue.sqlite"
 DEFAULT_STORE = "onboard.sqlite"
 
 
-def open_uplink(url: str, prefix: str = "busenergy") -> Uplink:
+def open_uplink(
+    url: str,
+    prefix: str = "busenergy",
+    auth: BrokerAuth = NO_AUTH,
+    token: str | None = None,
+) -> Uplink:
     """The uplink for ``--to``: ``http://``, ``nats://``, ``mqtt://`` or ``memory://``.
 
     ``memory://`` accepts every message in memory and sends nothing (a dry run on the bench).
-    ``prefix`` is the first token of the broker subjects/topics (``--subject-prefix``).
+    ``prefix`` is the first token of the broker subjects/topics (``--subject-prefix``),
+    ``auth`` the bus's broker credentials, ``token`` the service's HTTP write token.
     """
     if url.startswith("memory://"):
         from busenergy.onboard.uplink import MemoryUplink
@@ -44,7 +51,7 @@ def open_uplink(url: str, prefix: str = "busenergy") -> Uplink:
         return MemoryUplink()
     from busenergy.uplink import open_uplink as open_real
 
-    return open_real(url, prefix=prefix)
+    return open_real(url, prefix=prefix, auth=auth, token=token)
 
 
 def _source(
@@ -131,6 +138,8 @@ def run_onboard(
     uplink_factory: Callable[[str], Uplink] | None = None,
     on_agent: Callable[[Any], None] | None = None,
     subject_prefix: str = "busenergy",
+    auth: BrokerAuth = NO_AUTH,
+    token: str | None = None,
 ) -> Any:
     """Run the on-board agent until its source ends (a log, a CSV) or SIGTERM/SIGINT.
 
@@ -172,6 +181,11 @@ def run_onboard(
         Called with the agent before it runs (tests, a local display).
     subject_prefix : str
         First token of the broker subjects/topics (as the service's ``--subject-prefix``).
+    auth : BrokerAuth
+        The bus's broker credentials; its NATS replies come on ``_INBOX.<vehicle_id>``
+        (what the bus's account of ``busenergy security nats-config`` may read).
+    token : str, optional
+        The service's HTTP write token (``http(s)://`` uplinks).
 
     Returns
     -------
@@ -192,7 +206,6 @@ def run_onboard(
         )
     if not queue_max_mb > 0:
         raise OnboardError(f"--queue-max-mb must be > 0, got {queue_max_mb}")
-    factory = uplink_factory or functools.partial(open_uplink, prefix=subject_prefix)
     with ExitStack() as stack:
         source = _source(
             vehicle_id, can_arg, can_interface, gps, csv, speed, route_id, dbc, drivetrain, stack
@@ -217,6 +230,13 @@ def run_onboard(
         q = stack.enter_context(
             DiskQueue(queue, max_bytes=int(queue_max_mb * 1024 * 1024), order=order)
         )
+        if uplink_factory is not None:
+            factory = uplink_factory
+        else:
+            own = auth
+            if own.nats_inbox == DEFAULT_INBOX:
+                own = own.with_inbox(f"{DEFAULT_INBOX}.{source.vehicle_id}")
+            factory = functools.partial(open_uplink, prefix=subject_prefix, auth=own, token=token)
         uplink = factory(to)
         agent = OnboardAgent(source, uplink, q, mode=mode, engine=engine)
         if on_agent is not None:
@@ -295,6 +315,44 @@ def onboard_cmd(
             help="First token of the NATS subjects / MQTT topics (as the service's).",
         ),
     ] = "busenergy",
+    nats_creds: Annotated[
+        Path | None,
+        typer.Option(
+            "--nats-creds",
+            envvar="BUSENERGY_NATS_CREDS",
+            help="NKey seed file (busenergy security nats-config) or JWT .creds file.",
+        ),
+    ] = None,
+    nats_user: Annotated[
+        str | None, typer.Option("--nats-user", envvar="BUSENERGY_NATS_USER", help="NATS user.")
+    ] = None,
+    nats_password: Annotated[
+        str | None,
+        typer.Option("--nats-password", envvar="BUSENERGY_NATS_PASSWORD", help="NATS password."),
+    ] = None,
+    mqtt_user: Annotated[
+        str | None, typer.Option("--mqtt-user", envvar="BUSENERGY_MQTT_USER", help="MQTT user.")
+    ] = None,
+    mqtt_password: Annotated[
+        str | None,
+        typer.Option("--mqtt-password", envvar="BUSENERGY_MQTT_PASSWORD", help="MQTT password."),
+    ] = None,
+    broker_ca: Annotated[
+        Path | None,
+        typer.Option(
+            "--broker-ca",
+            envvar="BUSENERGY_BROKER_CA",
+            help="CA bundle of the broker's (or https service's) TLS certificate.",
+        ),
+    ] = None,
+    token: Annotated[
+        str | None,
+        typer.Option(
+            "--token",
+            envvar="BUSENERGY_WRITE_TOKEN",
+            help="The service's write token (http:// and https:// only).",
+        ),
+    ] = None,
 ) -> None:
     """Run the bus side: CAN/GPS (or a CSV) in, predictions or telemetry out via a disk queue."""
     with _errors():
@@ -315,6 +373,15 @@ def onboard_cmd(
             dbc=dbc,
             drivetrain=drivetrain,
             subject_prefix=subject_prefix,
+            auth=BrokerAuth(
+                nats_creds=nats_creds,
+                nats_user=nats_user,
+                nats_password=nats_password,
+                mqtt_user=mqtt_user,
+                mqtt_password=mqtt_password,
+                tls_ca=broker_ca,
+            ),
+            token=token,
         )
     print(
         f"onboard: {c.samples:,} samples, {c.predictions:,} predictions, {c.trips} trips; "

@@ -53,6 +53,7 @@ from busenergy.service.schemas import (
     TripModel,
     VehicleModel,
 )
+from busenergy.service.security import ApiTokens, IngestGuard, TokenGuard
 from busenergy.service.stream import (
     EventEncoder,
     dumps,
@@ -180,7 +181,7 @@ def _ack(batch: TelemetryBatch, outcome: str) -> dict[str, Any]:
 def _refusal(reason: str, status: int, batch: TelemetryBatch | None = None) -> dict[str, Any]:
     """An error answer of the ingest: ``detail`` (as every error of the API) and the ack
     fields, ``outcome`` ``rejected`` (bad message) or ``unavailable`` (service stopping)."""
-    outcome = UNAVAILABLE if status >= 500 else REJECTED
+    outcome = UNAVAILABLE if status >= 500 or status == 429 else REJECTED
     if batch is None:
         ack = Ack(outcome, error=reason)
     else:
@@ -190,8 +191,11 @@ def _refusal(reason: str, status: int, batch: TelemetryBatch | None = None) -> d
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     400: {"model": IngestRefusal, "description": "Malformed message or unknown wire version."},
+    401: {"model": ErrorModel, "description": "No token, and a write token is configured."},
+    403: {"model": ErrorModel, "description": "A token that is not the write token."},
     413: {"model": IngestRefusal, "description": "Message larger than the service's limit."},
     415: {"model": IngestRefusal, "description": "Content type neither protobuf nor JSON."},
+    429: {"model": IngestRefusal, "description": "The vehicle is over its rate limit."},
     503: {"model": IngestRefusal, "description": "The service is stopping."},
 }
 
@@ -208,7 +212,12 @@ _TELEMETRY_BODY: dict[str, Any] = {
 }
 
 
-def create_app(service: FleetService, settings: ApiSettings | None = None) -> FastAPI:
+def create_app(
+    service: FleetService,
+    settings: ApiSettings | None = None,
+    guard: IngestGuard | None = None,
+    tokens: ApiTokens | None = None,
+) -> FastAPI:
     """The HTTP API of ``service``.
 
     Parameters
@@ -217,6 +226,11 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
         The fleet service the API shows and feeds.
     settings : ApiSettings, optional
         Body limit, stream keep-alive and chunking.
+    guard : IngestGuard, optional
+        Plausibility and rate limits of the HTTP ingest, and its dead letters (shared with
+        the broker transports; default: one of the API's own, no rate limit).
+    tokens : ApiTokens, optional
+        Read and write tokens (:mod:`busenergy.service.security`; default: open).
 
     Returns
     -------
@@ -234,6 +248,28 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
     )
     app.state.service = service
     app.state.settings = cfg
+    guard = guard if guard is not None else IngestGuard()
+    app.state.guard = guard
+    if tokens is not None and tokens.enabled:
+        app.add_middleware(TokenGuard, tokens=tokens)
+
+    def refuse(transport: str, exc: BadMessage, body: bytes) -> None:
+        service.reject(transport, exc.reason)
+        reason = {413: "too_large"}.get(exc.status, "malformed")
+        guard.refuse(transport, reason, exc.reason, body)
+
+    def screen(transport: str, batch: TelemetryBatch, body: bytes) -> BadMessage | None:
+        """Plausibility (400) and the vehicle's rate (429) of a decoded batch."""
+        implausible = guard.check_batch(batch)
+        if implausible is not None:
+            service.reject(transport, implausible)
+            guard.refuse(transport, "implausible", implausible, body, batch.vehicle_id)
+            return BadMessage(400, implausible)
+        over = guard.admit(batch.vehicle_id, len(batch.samples))
+        if over is not None:
+            guard.refuse(transport, "rate_limited", over, body, batch.vehicle_id)
+            return BadMessage(429, over)
+        return None
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> Response:
@@ -449,6 +485,7 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
     async def ingest(request: Request) -> Response:
         """Take one telemetry batch (protobuf or JSON). 202 with the ingest's outcome."""
         media = _media_type(request.headers.get("content-type"))
+        body = b""
         try:
             if media in PROTOBUF_TYPES:
                 kind: Literal["protobuf", "json"] = "protobuf"
@@ -463,8 +500,11 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
             body = await _read_body(request, cfg.max_body_bytes)
             batch = decode_message(body, kind, cfg.max_body_bytes)
         except BadMessage as exc:
-            service.reject("http", exc.reason)
+            refuse("http", exc, body)
             return _json(_refusal(exc.reason, exc.status), exc.status)
+        screened = screen("http", batch, body)
+        if screened is not None:
+            return _json(_refusal(screened.reason, screened.status, batch), screened.status)
         try:
             outcome = service.submit(batch, "http")
         except BusEnergyError as exc:  # the service is stopping
@@ -486,16 +526,21 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
                     return
                 raw_bytes = msg.get("bytes")
                 raw_text = msg.get("text")
+                raw = raw_bytes if raw_bytes is not None else (raw_text or "").encode()
                 try:
                     if raw_bytes is not None:
                         batch = decode_message(raw_bytes, "protobuf", limit)
                     elif raw_text is not None:
-                        batch = decode_message(raw_text.encode(), "json", limit)
+                        batch = decode_message(raw, "json", limit)
                     else:
                         raise BadMessage(400, "empty WebSocket message")
                 except BadMessage as exc:
-                    service.reject("ws", exc.reason)
+                    refuse("ws", exc, raw)
                     await ws.send_text(dumps(_refusal(exc.reason, exc.status)))
+                    continue
+                screened = screen("ws", batch, raw)
+                if screened is not None:
+                    await ws.send_text(dumps(_refusal(screened.reason, screened.status, batch)))
                     continue
                 try:
                     outcome = service.submit(batch, "ws")

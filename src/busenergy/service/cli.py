@@ -54,6 +54,92 @@ def serve_cmd(
             help="First token of the NATS subjects / MQTT topics (busenergy.telemetry.<id>).",
         ),
     ] = "busenergy",
+    nats_creds: Annotated[
+        Path | None,
+        typer.Option(
+            "--nats-creds",
+            envvar="BUSENERGY_NATS_CREDS",
+            help="NKey seed file (busenergy security nats-config) or JWT .creds file.",
+        ),
+    ] = None,
+    nats_user: Annotated[
+        str | None, typer.Option("--nats-user", envvar="BUSENERGY_NATS_USER", help="NATS user.")
+    ] = None,
+    nats_password: Annotated[
+        str | None,
+        typer.Option("--nats-password", envvar="BUSENERGY_NATS_PASSWORD", help="NATS password."),
+    ] = None,
+    mqtt_user: Annotated[
+        str | None, typer.Option("--mqtt-user", envvar="BUSENERGY_MQTT_USER", help="MQTT user.")
+    ] = None,
+    mqtt_password: Annotated[
+        str | None,
+        typer.Option("--mqtt-password", envvar="BUSENERGY_MQTT_PASSWORD", help="MQTT password."),
+    ] = None,
+    broker_ca: Annotated[
+        Path | None,
+        typer.Option(
+            "--broker-ca",
+            envvar="BUSENERGY_BROKER_CA",
+            help="CA bundle of the brokers' TLS certificates (tls:// and mqtts:// URLs).",
+        ),
+    ] = None,
+    read_token: Annotated[
+        str | None,
+        typer.Option(
+            "--read-token",
+            envvar="BUSENERGY_READ_TOKEN",
+            help="HTTP reads need 'Authorization: Bearer <token>' (or the write token).",
+        ),
+    ] = None,
+    write_token: Annotated[
+        str | None,
+        typer.Option(
+            "--write-token",
+            envvar="BUSENERGY_WRITE_TOKEN",
+            help="HTTP changes (telemetry ingest) need 'Authorization: Bearer <token>'.",
+        ),
+    ] = None,
+    tls_cert: Annotated[
+        Path | None,
+        typer.Option("--tls-cert", envvar="BUSENERGY_TLS_CERT", help="Serve HTTPS: PEM chain."),
+    ] = None,
+    tls_key: Annotated[
+        Path | None,
+        typer.Option("--tls-key", envvar="BUSENERGY_TLS_KEY", help="Serve HTTPS: PEM key."),
+    ] = None,
+    max_message_bytes: Annotated[
+        int,
+        typer.Option(
+            "--max-message-bytes",
+            envvar="BUSENERGY_MAX_MESSAGE_BYTES",
+            help="Largest telemetry message from a broker, in bytes (larger: dead letter).",
+        ),
+    ] = 65_536,
+    rate_samples: Annotated[
+        float,
+        typer.Option(
+            "--rate-samples",
+            envvar="BUSENERGY_RATE_SAMPLES",
+            help="Samples/s one vehicle may send on average (0: no limit).",
+        ),
+    ] = 0.0,
+    rate_batches: Annotated[
+        float,
+        typer.Option(
+            "--rate-batches",
+            envvar="BUSENERGY_RATE_BATCHES",
+            help="Batches/s one vehicle may send on average (0: no limit).",
+        ),
+    ] = 0.0,
+    rate_burst: Annotated[
+        float,
+        typer.Option(
+            "--rate-burst",
+            envvar="BUSENERGY_RATE_BURST",
+            help="Seconds of the rate a vehicle may send at once (a backlog after a dead zone).",
+        ),
+    ] = 30.0,
     stale_after: Annotated[
         float,
         typer.Option(
@@ -139,6 +225,8 @@ def serve_cmd(
         from busenergy.service.core import ServiceSettings
         from busenergy.service.ingest import OrderSettings
         from busenergy.service.run import ServeConfig, configure_logging, parse_listen, run_service
+        from busenergy.service.security import ApiTokens, IngestLimits
+        from busenergy.uplink.auth import BrokerAuth
 
         host, port = parse_listen(listen)
         try:
@@ -150,6 +238,23 @@ def serve_cmd(
                 nats_url=nats,
                 mqtt_url=mqtt,
                 subject_prefix=subject_prefix,
+                broker_auth=BrokerAuth(
+                    nats_creds=nats_creds,
+                    nats_user=nats_user,
+                    nats_password=nats_password,
+                    mqtt_user=mqtt_user,
+                    mqtt_password=mqtt_password,
+                    tls_ca=broker_ca,
+                ),
+                limits=IngestLimits(
+                    max_message_bytes=max_message_bytes,
+                    rate_samples_s=rate_samples,
+                    rate_batches_s=rate_batches,
+                    burst_s=rate_burst,
+                ),
+                tokens=ApiTokens(read=read_token or None, write=write_token or None),
+                tls_cert=tls_cert,
+                tls_key=tls_key,
                 service=ServiceSettings(
                     order=OrderSettings(window=reorder_window, wait_s=reorder_wait),
                     stale_after_s=stale_after,

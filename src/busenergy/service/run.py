@@ -36,6 +36,8 @@ from busenergy.engine import EngineSettings
 from busenergy.errors import InputError
 from busenergy.service.api import ApiSettings
 from busenergy.service.core import FleetService, ServiceSettings
+from busenergy.service.security import ApiTokens, IngestGuard, IngestLimits, attach_guard
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
 from busenergy.uplink.protocol import PREFIX, check_prefix
 
 log = logging.getLogger("busenergy.serve")
@@ -79,6 +81,14 @@ class ServeConfig:
         Brokers to take telemetry from and publish predictions to (None: not used).
     subject_prefix : str
         First token of the broker subjects/topics (default ``busenergy``).
+    broker_auth : BrokerAuth
+        The service's broker credentials and TLS (:mod:`busenergy.uplink.auth`).
+    limits : IngestLimits
+        Message size, plausibility and per-vehicle rate limits (all transports).
+    tokens : ApiTokens
+        The HTTP API's read and write tokens (None each: open).
+    tls_cert, tls_key : Path or None
+        Certificate chain and key to serve HTTPS with (given together).
     service : ServiceSettings
         Reorder window, stale time, stream buffers.
     engine : EngineSettings
@@ -102,6 +112,11 @@ class ServeConfig:
     nats_url: str | None = None
     mqtt_url: str | None = None
     subject_prefix: str = PREFIX
+    broker_auth: BrokerAuth = NO_AUTH
+    limits: IngestLimits = field(default_factory=IngestLimits)
+    tokens: ApiTokens = field(default_factory=ApiTokens)
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
     service: ServiceSettings = field(default_factory=ServiceSettings)
     engine: EngineSettings = field(default_factory=EngineSettings)
     api: ApiSettings = field(default_factory=ApiSettings)
@@ -121,6 +136,11 @@ class ServeConfig:
                     f"{option} {url!r}: expected a URL such as {option[2:]}://HOST:PORT"
                 )
         check_prefix(self.subject_prefix)
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise InputError("give --tls-cert and --tls-key together (PEM files)")
+        for option, path in (("--tls-cert", self.tls_cert), ("--tls-key", self.tls_key)):
+            if path is not None and not Path(path).is_file():
+                raise InputError(f"{option} {str(path)!r} does not exist; give a PEM file")
         if not self.tick_s > 0.0 or not self.shutdown_timeout_s > 0.0:
             raise InputError("tick_s and shutdown_timeout_s must be > 0 s")
         if self.log_level not in LOG_LEVELS:
@@ -131,12 +151,42 @@ class ServeConfig:
     @property
     def url(self) -> str:
         """The service's base URL as configured (the port may be 0)."""
-        return _url(self.host, self.port)
+        return _url(self.host, self.port, self.tls_cert is not None)
 
 
-def _url(host: str, port: int) -> str:
+def _url(host: str, port: int, tls: bool = False) -> str:
     shown = f"[{host}]" if ":" in host else host
-    return f"http://{shown}:{port}"
+    return f"{'https' if tls else 'http'}://{shown}:{port}"
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is reachable from this machine only (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def security_warnings(config: ServeConfig) -> list[str]:
+    """What is open that should not be, for the start-up log (one line each)."""
+    out: list[str] = []
+    if not is_loopback(config.host):
+        if config.tokens.write is None:
+            out.append(
+                f"SECURITY: listening on {config.host} (beyond this machine) with no write "
+                "token: anyone who reaches the port can send telemetry; set --write-token "
+                "(BUSENERGY_WRITE_TOKEN)"
+            )
+        if config.tls_cert is None:
+            out.append(
+                f"SECURITY: listening on {config.host} without TLS: tokens and data travel "
+                "in clear; set --tls-cert/--tls-key or put a TLS proxy in front"
+            )
+    return out
 
 
 def configure_logging(level: str) -> None:
@@ -158,7 +208,7 @@ class Transport(Protocol):
     async def stop(self) -> None: ...
 
 
-def _make_transports(config: ServeConfig) -> list[tuple[str, Transport]]:
+def _make_transports(config: ServeConfig, guard: IngestGuard) -> list[tuple[str, Transport]]:
     """The broker transports the config names, not started yet (each module is imported,
     with its client library, only when named; its constructor checks the URL)."""
     out: list[tuple[str, Transport]] = []
@@ -167,8 +217,13 @@ def _make_transports(config: ServeConfig) -> list[tuple[str, Transport]]:
 
         out.append(
             (
-                f"NATS {config.nats_url}",
-                nats_transport.TRANSPORT(config.nats_url, prefix=config.subject_prefix),
+                f"NATS {redact_url(config.nats_url)}",
+                nats_transport.TRANSPORT(
+                    config.nats_url,
+                    prefix=config.subject_prefix,
+                    auth=config.broker_auth,
+                    guard=guard,
+                ),
             )
         )
     if config.mqtt_url is not None:
@@ -176,8 +231,13 @@ def _make_transports(config: ServeConfig) -> list[tuple[str, Transport]]:
 
         out.append(
             (
-                f"MQTT {config.mqtt_url}",
-                mqtt_transport.TRANSPORT(config.mqtt_url, prefix=config.subject_prefix),
+                f"MQTT {redact_url(config.mqtt_url)}",
+                mqtt_transport.TRANSPORT(
+                    config.mqtt_url,
+                    prefix=config.subject_prefix,
+                    auth=config.broker_auth,
+                    guard=guard,
+                ),
             )
         )
     return out
@@ -203,6 +263,8 @@ class _Server:
                 ws_max_size=max(16 << 20, 2 * config.api.max_body_bytes),
                 timeout_graceful_shutdown=max(1, round(config.shutdown_timeout_s)),
                 timeout_keep_alive=30,
+                ssl_certfile=str(config.tls_cert) if config.tls_cert is not None else None,
+                ssl_keyfile=str(config.tls_key) if config.tls_key is not None else None,
             )
         )
 
@@ -316,7 +378,8 @@ async def run_service(
     from busenergy.store import open_store
 
     routes = load_routes(config.routes)
-    pending = _make_transports(config)
+    guard = IngestGuard(config.limits)
+    pending = _make_transports(config, guard)
     store = open_store(config.store)
     loop = asyncio.get_running_loop()
     stopping = stop or asyncio.Event()
@@ -325,9 +388,12 @@ async def run_service(
     started: list[tuple[str, Transport]] = []
     try:
         service = FleetService(routes, store, config.engine, config.service)
-        app = create_app(service, config.api)
+        app = create_app(service, config.api, guard=guard, tokens=config.tokens)
+        attach_guard(service, guard)
         sock = _bind(config.host, config.port)
-        url = _url(config.host, sock.getsockname()[1])
+        url = _url(config.host, sock.getsockname()[1], config.tls_cert is not None)
+        for line in security_warnings(config):
+            log.warning("%s", line)
         server = _Server(app, config).server
 
         def on_signal(sig: signal.Signals) -> None:
@@ -440,6 +506,8 @@ __all__ = [
     "ServeConfig",
     "ServeSummary",
     "configure_logging",
+    "is_loopback",
     "parse_listen",
     "run_service",
+    "security_warnings",
 ]

@@ -50,6 +50,52 @@ def publish_cmd(
             help="First token of the NATS subjects / MQTT topics (as the service's).",
         ),
     ] = "busenergy",
+    nats_creds: Annotated[
+        Path | None,
+        typer.Option(
+            "--nats-creds",
+            envvar="BUSENERGY_NATS_CREDS",
+            help="NKey seed file (busenergy security nats-config) or JWT .creds file.",
+        ),
+    ] = None,
+    nats_user: Annotated[
+        str | None, typer.Option("--nats-user", envvar="BUSENERGY_NATS_USER", help="NATS user.")
+    ] = None,
+    nats_password: Annotated[
+        str | None,
+        typer.Option("--nats-password", envvar="BUSENERGY_NATS_PASSWORD", help="NATS password."),
+    ] = None,
+    mqtt_user: Annotated[
+        str | None, typer.Option("--mqtt-user", envvar="BUSENERGY_MQTT_USER", help="MQTT user.")
+    ] = None,
+    mqtt_password: Annotated[
+        str | None,
+        typer.Option("--mqtt-password", envvar="BUSENERGY_MQTT_PASSWORD", help="MQTT password."),
+    ] = None,
+    broker_ca: Annotated[
+        Path | None,
+        typer.Option(
+            "--broker-ca",
+            envvar="BUSENERGY_BROKER_CA",
+            help="CA bundle of the broker's (or https service's) TLS certificate.",
+        ),
+    ] = None,
+    nats_inbox: Annotated[
+        str,
+        typer.Option(
+            "--nats-inbox",
+            envvar="BUSENERGY_NATS_INBOX",
+            help="Prefix of the NATS reply subjects (the account's, e.g. _INBOX.bus7).",
+        ),
+    ] = "_INBOX",
+    token: Annotated[
+        str | None,
+        typer.Option(
+            "--token",
+            envvar="BUSENERGY_WRITE_TOKEN",
+            help="The service's write token (http:// and https:// only).",
+        ),
+    ] = None,
     decimals: Annotated[
         str,
         typer.Option(
@@ -86,8 +132,24 @@ def publish_cmd(
             )
         except ValueError as exc:
             raise UsageFailure(str(exc)) from None
+        from busenergy.uplink.auth import BrokerAuth
+
+        auth = BrokerAuth(
+            nats_creds=nats_creds,
+            nats_user=nats_user,
+            nats_password=nats_password,
+            nats_inbox=nats_inbox,
+            mqtt_user=mqtt_user,
+            mqtt_password=mqtt_password,
+            tls_ca=broker_ca,
+        )
         uplink = open_uplink(
-            to, ack_timeout_s=settings.ack_timeout_s, max_in_flight=window, prefix=subject_prefix
+            to,
+            ack_timeout_s=settings.ack_timeout_s,
+            max_in_flight=window,
+            prefix=subject_prefix,
+            auth=auth,
+            token=token,
         )
         table = _read(files)
         total = len(table)

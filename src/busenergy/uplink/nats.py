@@ -111,8 +111,11 @@ class NatsUplink:
             async def on_reconnect() -> None:
                 self._lost = asyncio.get_running_loop().create_future()
 
+            seen: list[str] = []
+
             async def on_error(exc: Exception) -> None:
                 text = str(exc)
+                seen.append(text)
                 if "permissions violation" in text.lower():
                     self.permission_errors.append(text)
                     log.warning("nats %s: %s", self.url, text)
@@ -133,7 +136,7 @@ class NatsUplink:
                     **self.auth.nats_options(self._url),
                 )
             except nats.errors.Error as exc:
-                if "authorization" in str(exc).lower():
+                if any("authorization" in t.lower() for t in (str(exc), *seen)):
                     raise UplinkError(
                         f"NATS at {self.url} refused the credentials ({exc}); check "
                         "--nats-creds / --nats-user / --nats-password",

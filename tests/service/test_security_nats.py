@@ -1,0 +1,213 @@
+"""NATS accounts of `busenergy security nats-config` on a nats-server of the test's own.
+
+A bus (NKey user = its vehicle id) may publish only its own telemetry and read only its
+own replies: publishing as another bus is a permissions violation (the server drops the
+message: the service never sees it, the sender gets no ack); subscribing to another bus's
+predictions, or to every reply subject, is refused; the service works with its own user.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from busenergy.security import DISPLAY_USER, SERVICE_USER, nats_config
+from busenergy.uplink import UplinkError, open_uplink
+from busenergy.uplink.auth import BrokerAuth
+from busenergy.wire import encode_batch
+from tests.service.conftest import BUSENERGY
+from tests.uplink import cases
+from tests.uplink.brokers import PrivateNats, unique_vehicle
+
+
+class ConfiguredNats(PrivateNats):
+    """``nats-server -c CONFIG`` on a free port (the config's authorization block)."""
+
+    def __init__(self, folder: Path, config: Path) -> None:
+        super().__init__(folder)
+        self.config = config
+
+    def command(self) -> list[str]:
+        return ["nats-server", "-c", str(self.config), "-a", "127.0.0.1", "-p", str(self.port)]
+
+
+@pytest.fixture
+def accounts(tmp_path):
+    """Two buses' accounts, the server running with them, and the seed files."""
+    bus_a, bus_b = unique_vehicle("busa"), unique_vehicle("busb")
+    files = nats_config([bus_a, bus_b], tmp_path / "accounts")
+    server = ConfiguredNats(tmp_path, files.config)
+    server.start()
+    try:
+        yield server, files, bus_a, bus_b
+    finally:
+        server.stop()
+
+
+def bus_auth(files: Any, vid: str) -> BrokerAuth:
+    return BrokerAuth(nats_creds=files.seeds[vid], nats_inbox=f"_INBOX.{vid}")
+
+
+def test_config_is_valid_and_names_every_user(tmp_path):
+    files = nats_config(["bus1", "bus2"], tmp_path, prefix="depot2")
+    checked = subprocess.run(
+        ["nats-server", "-c", str(files.config), "-t"], capture_output=True, text=True
+    )
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    text = files.config.read_text()
+    assert '"depot2.telemetry.bus1"' in text and '"_INBOX.bus1.>"' in text
+    assert set(files.seeds) == {SERVICE_USER, DISPLAY_USER, "bus1", "bus2"}
+    for path in files.seeds.values():
+        assert path.stat().st_mode & 0o077 == 0  # the seeds are the owner's only
+        assert path.read_text().startswith("SU")
+    assert len(set(files.public_keys.values())) == 4
+
+
+async def test_bus_speaks_only_for_itself(accounts, routes, history_day):
+    server, files, bus_a, bus_b = accounts
+    service = cases.new_service(routes, history_day)
+    transport = cases.transport_for(
+        "nats",
+        server.url,
+        prefix="busenergy",
+        auth=BrokerAuth(nats_creds=files.seeds[SERVICE_USER]),
+    )
+    await transport.start(service)  # the service works with its own user
+    own = cases.batches_of(cases.day_of(bus_a, n_trips=1))[:2]
+    other = cases.batches_of(cases.day_of(bus_b, n_trips=1))[:1]
+    up = open_uplink(server.url, ack_timeout_s=1.0, auth=bus_auth(files, bus_a))
+    try:
+        ack = await up.deliver("telemetry", bus_a, encode_batch(own[0]))
+        assert ack.outcome == "accepted", ack
+        # bus A sends bus B's batch on bus B's subject: the server refuses it
+        with pytest.raises(UplinkError, match="no acknowledgement"):
+            await up.deliver("telemetry", bus_b, encode_batch(other[0]))
+        assert any(
+            "permissions violation for publish" in e.lower() and f"busenergy.telemetry.{bus_b}" in e
+            for e in up.permission_errors
+        ), up.permission_errors
+        # and bus B's batch on its own subject is refused by the service (wrong vehicle)
+        ack = await up.deliver("telemetry", bus_a, encode_batch(other[0]))
+        assert ack.outcome == "rejected" and "sent on the topic of" in ack.error
+        ack = await up.deliver("telemetry", bus_a, encode_batch(own[1]))
+        assert ack.outcome == "accepted"
+    finally:
+        await up.close()
+        await transport.stop()
+    assert [v.vehicle_id for v in service.vehicles()] == [bus_a]
+    assert transport.stats.messages == 3  # bus A's three; the one as bus B never arrived
+    assert transport.guard.counts == {("nats", "wrong_vehicle"): 1}
+
+
+async def test_bus_cannot_read_other_subjects(accounts):
+    import nats
+
+    server, files, bus_a, bus_b = accounts
+    errors: list[str] = []
+
+    async def on_error(exc: Exception) -> None:
+        errors.append(str(exc))
+
+    nc = await nats.connect(
+        server.url,
+        error_cb=on_error,
+        inbox_prefix=f"_INBOX.{bus_a}",
+        nkeys_seed_str=files.seeds[bus_a].read_text().strip(),
+        max_reconnect_attempts=0,
+    )
+    try:
+        for subject in (f"busenergy.predictions.{bus_b}", "_INBOX.>", "busenergy.telemetry.*"):
+            await nc.subscribe(subject)
+        await nc.flush()
+        await asyncio.sleep(0.3)
+    finally:
+        await nc.close()
+    for subject in (f"busenergy.predictions.{bus_b}", "_INBOX.>", "busenergy.telemetry.*"):
+        assert any(
+            "permissions violation for subscription" in e.lower() and subject.lower() in e.lower()
+            for e in errors
+        ), (subject, errors)
+
+
+async def test_the_display_reads_predictions_and_publishes_nothing(accounts):
+    import nats
+
+    server, files, bus_a, _ = accounts
+    errors: list[str] = []
+
+    async def on_error(exc: Exception) -> None:
+        errors.append(str(exc))
+
+    nc = await nats.connect(
+        server.url,
+        error_cb=on_error,
+        nkeys_seed_str=files.seeds[DISPLAY_USER].read_text().strip(),
+        max_reconnect_attempts=0,
+    )
+    try:
+        await nc.subscribe(f"busenergy.predictions.{bus_a}")
+        await nc.publish(f"busenergy.telemetry.{bus_a}", b"x")
+        await nc.flush()
+        await asyncio.sleep(0.3)
+    finally:
+        await nc.close()
+    assert not any("subscription" in e.lower() for e in errors), errors
+    assert any("permissions violation for publish" in e.lower() for e in errors), errors
+
+
+async def test_no_credentials_or_another_key_is_refused(accounts, tmp_path):
+    server, files, bus_a, _ = accounts
+    anonymous = open_uplink(server.url, ack_timeout_s=1.0)
+    with pytest.raises(UplinkError, match="refused the credentials") as info:
+        await anonymous.deliver("telemetry", bus_a, b"")
+    assert not info.value.transient
+    await anonymous.close()
+    stranger = nats_config(["x"], tmp_path / "stranger")  # a key the server does not know
+    up = open_uplink(server.url, ack_timeout_s=1.0, auth=bus_auth(stranger, "x"))
+    with pytest.raises(UplinkError, match="refused the credentials"):
+        await up.deliver("telemetry", "x", b"")
+    await up.close()
+
+
+def test_cli_writes_the_accounts(tmp_path):
+    ids = tmp_path / "ids.txt"
+    ids.write_text("# the depot's buses\nbus1\nbus2  # the second\n\n")
+    done = subprocess.run(
+        [
+            str(BUSENERGY),
+            "security",
+            "nats-config",
+            "--vehicles",
+            str(ids),
+            "--out",
+            str(tmp_path / "out"),
+            "--subject-prefix",
+            "depot2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "out" / "bus2.nk").is_file()
+    assert '"depot2.telemetry.bus2"' in (tmp_path / "out" / "nats-server.conf").read_text()
+    ids.write_text("bus1\nbus.1\n")
+    bad = subprocess.run(
+        [
+            str(BUSENERGY),
+            "security",
+            "nats-config",
+            "--vehicles",
+            str(ids),
+            "--out",
+            str(tmp_path / "bad"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "ids.txt:2" in bad.stderr, bad.stderr
