@@ -53,7 +53,7 @@ from busenergy.service.schemas import (
     TripModel,
     VehicleModel,
 )
-from busenergy.service.security import ApiTokens, IngestGuard, TokenGuard
+from busenergy.service.security import ApiTokens, IngestGuard, TokenGuard, attach_guard
 from busenergy.service.stream import (
     EventEncoder,
     dumps,
@@ -250,6 +250,7 @@ def create_app(
     app.state.settings = cfg
     guard = guard if guard is not None else IngestGuard()
     app.state.guard = guard
+    attach_guard(service, guard)  # busenergy_deadletter_total in /metrics
     if tokens is not None and tokens.enabled:
         app.add_middleware(TokenGuard, tokens=tokens)
 

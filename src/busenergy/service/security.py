@@ -238,12 +238,13 @@ class IngestGuard:
         """Take one batch of ``n_samples`` from the vehicle's buckets (None), or say why not."""
         lim = self.limits
         now = self.clock()
+        batches: TokenBucket | None = None
         if lim.rate_batches_s > 0.0:
-            bucket = self._batches.get(vehicle_id)
-            if bucket is None:
+            batches = self._batches.get(vehicle_id)
+            if batches is None:
                 capacity = max(1.0, lim.rate_batches_s * lim.burst_s)
-                bucket = self._batches[vehicle_id] = TokenBucket(lim.rate_batches_s, capacity, now)
-            if not bucket.take(1.0, now):
+                batches = self._batches[vehicle_id] = TokenBucket(lim.rate_batches_s, capacity, now)
+            if not batches.take(1.0, now):
                 return (
                     f"vehicle {vehicle_id} is over {lim.rate_batches_s:g} batches/s; "
                     "send again later"
@@ -254,6 +255,8 @@ class IngestGuard:
                 capacity = max(float(n_samples), lim.rate_samples_s * lim.burst_s)
                 bucket = self._samples[vehicle_id] = TokenBucket(lim.rate_samples_s, capacity, now)
             if not bucket.take(float(n_samples), now):
+                if batches is not None:  # the batch was not taken: give its token back
+                    batches.tokens = min(batches.capacity, batches.tokens + 1.0)
                 return (
                     f"vehicle {vehicle_id} is over {lim.rate_samples_s:g} samples/s; "
                     "send again later"
