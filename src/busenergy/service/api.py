@@ -199,14 +199,46 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     503: {"model": IngestRefusal, "description": "The service is stopping."},
 }
 
+
+def _json_batch_schema() -> dict[str, Any]:
+    """The JSON telemetry batch (busenergy.wire.json_mapping) as a JSON Schema."""
+    from busenergy.service.security import MAX_TIME_S
+    from busenergy.wire import MAX_SAMPLES
+    from busenergy.wire.telemetry import CHANNELS
+
+    number_or_null = {"type": ["number", "null"]}
+    sample = {
+        "type": "object",
+        "required": ["time"],
+        "additionalProperties": False,
+        "properties": {
+            "time": {"type": "number", "minimum": 0, "maximum": MAX_TIME_S},
+            "route_id": {"type": "string"},
+            **{name: number_or_null for name in CHANNELS},
+        },
+    }
+    return {
+        "type": "object",
+        "required": ["vehicle_id", "boot_id", "seq", "samples"],
+        "properties": {
+            "vehicle_id": {"type": "string", "minLength": 1, "pattern": "^[A-Za-z0-9_-]+$"},
+            "boot_id": {"type": "string"},
+            "seq": {"type": "integer", "minimum": 0},
+            "route_id": {"type": "string"},
+            "samples": {"type": "array", "maxItems": MAX_SAMPLES, "items": sample},
+        },
+    }
+
+
 _TELEMETRY_BODY: dict[str, Any] = {
     "requestBody": {
         "required": True,
         "description": "One telemetry batch: a protobuf busenergy.v1.TelemetryBatch "
-        "(proto/busenergy/v1/telemetry.proto) or its JSON mapping (busenergy.wire).",
+        "(proto/busenergy/v1/telemetry.proto) or its JSON mapping (busenergy.wire); its "
+        "samples in time order, within IngestLimits.max_batch_span_s of each other.",
         "content": {
             "application/x-protobuf": {"schema": {"type": "string", "format": "binary"}},
-            "application/json": {"schema": {"type": "object"}},
+            "application/json": {"schema": _json_batch_schema()},
         },
     }
 }

@@ -394,6 +394,13 @@ def trip_energy_curve(
 
 
 # ---------------------------------------------------------------- the router
+#: Error answers of the display's API, documented in /openapi.json.
+_NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"description": "Unknown route, vehicle or trip (the detail lists the known ones)."}
+}
+_STORE_DOWN: dict[int | str, dict[str, Any]] = {503: {"description": "The store cannot be read."}}
+
+
 def make_router(service: FleetService) -> APIRouter:
     """The display's read-only endpoints on ``service`` (see the module docstring)."""
     router = APIRouter(tags=["display"])
@@ -412,7 +419,7 @@ def make_router(service: FleetService) -> APIRouter:
         except BusEnergyError as exc:
             raise HTTPException(503, f"cannot read trips: {exc}") from None
 
-    @router.get("/api/checks")
+    @router.get("/api/checks", responses=_STORE_DOWN)
     async def checks() -> Response:
         """The system checks, in bit order: name, bit, label, what a pass / a failure means."""
         return _json(
@@ -453,7 +460,7 @@ def make_router(service: FleetService) -> APIRouter:
             )
         return _json(out)
 
-    @router.get("/api/routes/{route_id}")
+    @router.get("/api/routes/{route_id}", responses=_NOT_FOUND | _STORE_DOWN)
     async def route_detail(
         route_id: str,
         points: Annotated[
@@ -497,14 +504,14 @@ def make_router(service: FleetService) -> APIRouter:
             }
         )
 
-    @router.get("/api/routes/{route_id}/geometry")
+    @router.get("/api/routes/{route_id}/geometry", responses=_NOT_FOUND)
     async def route_geometry(route_id: str) -> Response:
         """The route as GeoJSON: line and stops (built-in routes), zones, recent tracks."""
         r = route_or_404(route_id)
         line = await run_in_threadpool(builtin_line, r)
         return _json(route_geojson(r, line, rec.tracks(r.id)))
 
-    @router.get("/api/vehicles/{vehicle_id}/trace")
+    @router.get("/api/vehicles/{vehicle_id}/trace", responses=_NOT_FOUND)
     async def vehicle_trace(vehicle_id: str) -> Response:
         """The bus's running trip: predictions over distance so far and its track."""
         if service.vehicle(vehicle_id) is None:
@@ -519,7 +526,7 @@ def make_router(service: FleetService) -> APIRouter:
             }
         )
 
-    @router.get("/api/trips/{trip}/replay")
+    @router.get("/api/trips/{trip}/replay", responses=_NOT_FOUND | _STORE_DOWN)
     async def trip_replay(trip: str) -> Response:
         """A trip replayed: its recorded predictions and what its stored profile says."""
         summary = next((t for t in trips_of() if t.trip == trip), None)

@@ -89,6 +89,8 @@ def batch_from_json(obj: Any) -> TelemetryBatch:
         raise WireError("vehicle_id: expected a non-empty string naming the bus, got ''")
     boot_id = _string(obj, "boot_id", "new each time the sender starts", required=True)
     seq = obj.get("seq")
+    if isinstance(seq, float) and seq.is_integer() and 0 <= seq < 2**63:
+        seq = int(seq)  # JSON has one number type: 17.0 is the integer 17
     if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
         raise WireError(
             f"seq: expected an integer >= 0 (the batch's number within the boot), got {seq!r}"
