@@ -211,3 +211,43 @@ def test_cli_writes_the_accounts(tmp_path):
         timeout=60,
     )
     assert bad.returncode == 2 and "ids.txt:2" in bad.stderr, bad.stderr
+
+
+@pytest.mark.slow
+def test_serve_and_onboard_with_their_own_accounts(tmp_path, profiled_sqlite, routes_file):
+    """The commands end to end: `busenergy serve --nats-creds` (the service's seed) and
+    `busenergy onboard --nats-creds` (the bus's; its replies on _INBOX.<vehicle id>)."""
+    import shutil
+
+    import httpx
+
+    from tests.service.conftest import serve_process
+    from tests.uplink.brokers import RUN_PREFIX
+
+    vid = unique_vehicle()
+    files = nats_config([vid], tmp_path / "accounts", prefix=RUN_PREFIX)
+    server = ConfiguredNats(tmp_path, files.config)
+    server.start()
+    day = cases.day_of(vid, n_trips=1)
+    csv = tmp_path / "day.csv"
+    day.to_csv(csv, index=False)
+    store = tmp_path / "live.sqlite"
+    shutil.copy(profiled_sqlite, store)
+    try:
+        args = ["--routes", str(routes_file), "--store", str(store), "--listen", "127.0.0.1:0"]
+        args += ["--nats", server.url, "--nats-creds", str(files.seeds[SERVICE_USER])]
+        with serve_process(args, tmp_path / "serve.log") as serve:
+            url = serve.wait_ready()
+            done = subprocess.run(
+                [str(BUSENERGY), "onboard", "--to", server.url, "--mode", "forward",
+                 "--csv", str(csv), "--speed", "0", "--queue", str(tmp_path / "q.sqlite"),
+                 "--nats-creds", str(files.seeds[vid])],
+                capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+            assert done.returncode == 0, done.stdout + done.stderr
+            assert "0 dropped, 0 rejected" in done.stdout, done.stdout
+            health = httpx.get(f"{url}/healthz", timeout=10).json()
+            assert health["samples_processed"] == len(day), (health, serve.text())
+            assert serve.terminate() == 0, serve.text()
+    finally:
+        server.stop()
