@@ -65,6 +65,10 @@ def test_config_is_valid_and_names_every_user(tmp_path):
         assert path.stat().st_mode & 0o077 == 0  # the seeds are the owner's only
         assert path.read_text().startswith("SU")
     assert len(set(files.public_keys.values())) == 4
+    js = nats_config(["bus1"], tmp_path / "js", jetstream=True)
+    checked = subprocess.run(["nats-server", "-c", str(js.config), "-t"], capture_output=True)
+    assert checked.returncode == 0, checked
+    assert "jetstream {" in js.config.read_text()
 
 
 async def test_bus_speaks_only_for_itself(accounts, routes, history_day):
