@@ -255,3 +255,71 @@ def test_serve_and_onboard_with_their_own_accounts(tmp_path, profiled_sqlite, ro
             assert serve.terminate() == 0, serve.text()
     finally:
         server.stop()
+
+
+def test_broker_auth_checks_and_redacts(tmp_path):
+    from busenergy.errors import InputError
+    from busenergy.uplink.auth import redact_url
+
+    assert redact_url("nats://svc:s3cret@h:4222") == "nats://svc:***@h:4222"
+    assert redact_url("mqtt://h:1883") == "mqtt://h:1883"
+    for bad in (
+        {"nats_user": "u"},
+        {"mqtt_password": "p"},
+        {"nats_creds": tmp_path / "missing.nk"},
+        {"nats_inbox": "_INBOX.>"},
+        {"tls_cert": tmp_path / "c.pem"},
+    ):
+        with pytest.raises(InputError):
+            BrokerAuth(**bad)
+    seedless = tmp_path / "not-a-seed.nk"
+    seedless.write_text("hello\n")
+    with pytest.raises(InputError, match="neither an NKey user seed"):
+        BrokerAuth(nats_creds=seedless).nats_options("nats://h:1")
+    assert BrokerAuth(mqtt_user="u", mqtt_password="p").mqtt_credentials("mqtt://a:b@h") == (
+        "u",
+        "p",
+    )
+    assert BrokerAuth().mqtt_credentials("mqtt://a:b%40c@h") == ("a", "b@c")
+
+
+async def test_user_and_password_accounts(tmp_path, routes, history_day):
+    """nats-server users with passwords: as options or as URL userinfo; the password stays
+    out of the transport's URL (logs, /healthz)."""
+    conf = tmp_path / "users.conf"
+    conf.write_text(
+        "authorization { users = [\n"
+        '  {user: svc, password: "svc-pass-0123", permissions: {'
+        'subscribe: ["busenergy.telemetry.*"], publish: ["busenergy.predictions.*", '
+        '"busenergy.trips.*"], allow_responses: true}}\n'
+        '  {user: bus7, password: "bus7-pass-0123", permissions: {'
+        'publish: ["busenergy.telemetry.bus7"], subscribe: ["_INBOX.bus7.>"]}}\n'
+        "] }\n"
+    )
+    server = ConfiguredNats(tmp_path, conf)
+    server.start()
+    try:
+        service = cases.new_service(routes, history_day)
+        url = server.url.replace("nats://", "nats://svc:svc-pass-0123@")
+        transport = cases.transport_for("nats", url, prefix="busenergy")
+        await transport.start(service)
+        assert "svc-pass" not in str(transport.health()) and "svc:***@" in transport.url
+        batch = cases.batches_of(cases.day_of("bus7", n_trips=1))[0]
+        auth = BrokerAuth(
+            nats_user="bus7", nats_password="bus7-pass-0123", nats_inbox="_INBOX.bus7"
+        )
+        up = open_uplink(server.url, ack_timeout_s=2.0, auth=auth)
+        try:
+            assert (
+                await up.deliver("telemetry", "bus7", encode_batch(batch))
+            ).outcome == "accepted"
+        finally:
+            await up.close()
+            await transport.stop()
+        wrong = BrokerAuth(nats_user="bus7", nats_password="nope-nope-nope")
+        up = open_uplink(server.url, ack_timeout_s=1.0, auth=wrong)
+        with pytest.raises(UplinkError, match="refused the credentials"):
+            await up.deliver("telemetry", "bus7", b"")
+        await up.close()
+    finally:
+        server.stop()
