@@ -154,3 +154,39 @@ async def test_wrong_password_is_refused(accounts):
     with pytest.raises(UplinkError, match="cannot connect to the MQTT broker"):
         await up.deliver("telemetry", bus_a, b"")
     await up.close()
+
+
+async def test_mqtts_with_the_brokers_ca(tmp_path, routes, history_day):
+    """A Mosquitto TLS listener: service and bus connect on mqtts:// with --broker-ca."""
+    from tests.service.test_security_api import self_signed
+
+    cert, key = self_signed(tmp_path)
+    port = free_port()
+    conf = tmp_path / "tls.conf"
+    conf.write_text(
+        f"listener {port} 127.0.0.1\nallow_anonymous true\ncertfile {cert}\nkeyfile {key}\n"
+        f"user {getpass.getuser()}\n"
+    )
+    broker = ConfiguredMosquitto(tmp_path, conf, port)
+    broker.start()
+    url = f"mqtts://127.0.0.1:{port}"
+    try:
+        service = cases.new_service(routes, history_day)
+        tls = BrokerAuth(tls_ca=cert)
+        transport = cases.transport_for("mqtt", url, prefix="busenergy", auth=tls)
+        await transport.start(service)
+        batch = cases.batches_of(cases.day_of("bus7", n_trips=1))[0]
+        up = open_uplink(url, ack_timeout_s=2.0, auth=tls)
+        try:
+            assert (await up.deliver("telemetry", "bus7", encode_batch(batch))).delivered
+        finally:
+            await up.close()
+            await transport.stop()
+        from busenergy.uplink.mqtt import MqttUplink
+
+        plain = MqttUplink(f"mqtt://127.0.0.1:{port}", ack_timeout_s=1.0, connect_timeout_s=1.0)
+        with pytest.raises(UplinkError):
+            await plain.deliver("telemetry", "bus7", b"")
+        await plain.close()
+    finally:
+        broker.stop()

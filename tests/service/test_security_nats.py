@@ -323,3 +323,37 @@ async def test_user_and_password_accounts(tmp_path, routes, history_day):
         await up.close()
     finally:
         server.stop()
+
+
+async def test_tls_url_with_the_brokers_ca(tmp_path, routes, history_day):
+    """A nats-server with TLS: the service and a bus connect on tls:// with --broker-ca."""
+    from tests.service.test_security_api import self_signed
+
+    cert, key = self_signed(tmp_path)
+    conf = tmp_path / "tls.conf"
+    conf.write_text(f'tls {{cert_file: "{cert}", key_file: "{key}"}}\n')
+    server = ConfiguredNats(tmp_path, conf)
+    server.start()
+    url = server.url.replace("nats://", "tls://")
+    try:
+        service = cases.new_service(routes, history_day)
+        transport = cases.transport_for(
+            "nats", url, prefix="busenergy", auth=BrokerAuth(tls_ca=cert)
+        )
+        await transport.start(service)
+        batch = cases.batches_of(cases.day_of("bus7", n_trips=1))[0]
+        up = open_uplink(url, ack_timeout_s=2.0, auth=BrokerAuth(tls_ca=cert))
+        try:
+            assert (await up.deliver("telemetry", "bus7", encode_batch(batch))).delivered
+        finally:
+            await up.close()
+            await transport.stop()
+        from busenergy.uplink.nats import NatsUplink
+
+        # the system's CAs do not know the certificate: refused within the connect bound
+        untrusted = NatsUplink(url, ack_timeout_s=1.0, connect_timeout_s=0.5)
+        with pytest.raises(UplinkError, match="--broker-ca"):
+            await untrusted.deliver("telemetry", "bus7", b"")
+        await untrusted.close()
+    finally:
+        server.stop()

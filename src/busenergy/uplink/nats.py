@@ -123,17 +123,21 @@ class NatsUplink:
                 log.debug("nats %s: %s", self.url, text or type(exc).__name__)
 
             try:
-                nc = await nats.connect(
-                    self._url,
-                    name=self.name,
-                    connect_timeout=self.connect_timeout_s,
-                    reconnect_time_wait=self.reconnect_wait_s,
-                    max_reconnect_attempts=1,  # at connect: two quick tries, then give up
-                    pending_size=0,  # nothing buffered while disconnected (module docstring)
-                    disconnected_cb=on_disconnect,
-                    reconnected_cb=on_reconnect,
-                    error_cb=on_error,
-                    **self.auth.nats_options(self._url),
+                # bounded: nats-py retries a failed TLS handshake without end
+                nc = await asyncio.wait_for(
+                    nats.connect(
+                        self._url,
+                        name=self.name,
+                        connect_timeout=self.connect_timeout_s,
+                        reconnect_time_wait=self.reconnect_wait_s,
+                        max_reconnect_attempts=1,  # at connect: two quick tries, then give up
+                        pending_size=0,  # nothing buffered while disconnected (docstring)
+                        disconnected_cb=on_disconnect,
+                        reconnected_cb=on_reconnect,
+                        error_cb=on_error,
+                        **self.auth.nats_options(self._url),
+                    ),
+                    2 * self.connect_timeout_s + self.reconnect_wait_s + 1.0,
                 )
             except nats.errors.Error as exc:
                 if any("authorization" in t.lower() for t in (str(exc), *seen)):
@@ -147,9 +151,10 @@ class NatsUplink:
                     "check that nats-server runs there and the URL's host and port"
                 ) from None
             except (TimeoutError, OSError) as exc:
+                tls = " and, for tls://, --broker-ca" if self._url.startswith("tls:") else ""
                 raise UplinkError(
                     f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
-                    "check that nats-server runs there and the URL's host and port"
+                    f"check that nats-server runs there, the URL's host and port{tls}"
                 ) from None
             nc.options["max_reconnect_attempts"] = -1  # once connected: reconnect forever
             self._nc = nc

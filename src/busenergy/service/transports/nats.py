@@ -190,17 +190,22 @@ class NatsTransport:
 
         try:
             # a finite number of attempts now; once connected, reconnect forever (below)
-            nc = await nats.connect(
-                self._url,
-                name=self.name,
-                connect_timeout=self.connect_timeout_s,
-                reconnect_time_wait=self.reconnect_wait_s,
-                max_reconnect_attempts=self.connect_attempts,
-                pending_size=self.pending_bytes,
-                error_cb=on_error,
-                disconnected_cb=on_disconnect,
-                reconnected_cb=on_reconnect,
-                **self.auth.nats_options(self._url),
+            # bounded: nats-py retries a failed TLS handshake without end
+            nc = await asyncio.wait_for(
+                nats.connect(
+                    self._url,
+                    name=self.name,
+                    connect_timeout=self.connect_timeout_s,
+                    reconnect_time_wait=self.reconnect_wait_s,
+                    max_reconnect_attempts=self.connect_attempts,
+                    pending_size=self.pending_bytes,
+                    error_cb=on_error,
+                    disconnected_cb=on_disconnect,
+                    reconnected_cb=on_reconnect,
+                    **self.auth.nats_options(self._url),
+                ),
+                (self.connect_attempts + 1) * (self.connect_timeout_s + self.reconnect_wait_s)
+                + 1.0,
             )
         except (TimeoutError, OSError, nats.errors.Error) as exc:
             raise UplinkError(
