@@ -20,7 +20,15 @@ import asyncio
 import logging
 from typing import TYPE_CHECKING
 
-from busenergy.uplink.protocol import Ack, UplinkError, check_kind, nats_subject
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
+from busenergy.uplink.protocol import (
+    PREFIX,
+    Ack,
+    UplinkError,
+    check_kind,
+    check_prefix,
+    nats_subject,
+)
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
@@ -43,6 +51,10 @@ class NatsUplink:
         Pause between reconnection attempts once connected [s].
     name : str
         Connection name shown by the server's monitoring.
+    prefix : str
+        First token of the subjects (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        NKey seed / creds file or user and password, reply-subject prefix, TLS.
     """
 
     #: One connection: messages arrive in the order sent.
@@ -55,18 +67,25 @@ class NatsUplink:
         connect_timeout_s: float = 2.0,
         reconnect_wait_s: float = 0.25,
         name: str = "busenergy-uplink",
+        prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
     ) -> None:
         if ack_timeout_s <= 0 or connect_timeout_s <= 0 or reconnect_wait_s <= 0:
             raise ValueError("ack_timeout_s, connect_timeout_s and reconnect_wait_s must be > 0")
-        self.url = url
+        self._url = url
+        self.url = redact_url(url)  # in messages; the password stays out of logs
+        self.auth = auth
         self.ack_timeout_s = ack_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.reconnect_wait_s = reconnect_wait_s
         self.name = name
+        self.prefix = check_prefix(prefix)
         self._nc: Client | None = None
         self._lost: asyncio.Future[None] | None = None
         self._lock: asyncio.Lock | None = None
         self._closed = False
+        #: Permission violations the server reported (sends it refused), newest last.
+        self.permission_errors: list[str] = []
 
     async def _connection(self) -> tuple[Client, asyncio.Future[None]]:
         import nats
@@ -92,25 +111,50 @@ class NatsUplink:
             async def on_reconnect() -> None:
                 self._lost = asyncio.get_running_loop().create_future()
 
+            seen: list[str] = []
+
             async def on_error(exc: Exception) -> None:
-                log.debug("nats %s: %s", self.url, exc or type(exc).__name__)
+                text = str(exc)
+                seen.append(text)
+                if "permissions violation" in text.lower():
+                    self.permission_errors.append(text)
+                    log.warning("nats %s: %s", self.url, text)
+                    return
+                log.debug("nats %s: %s", self.url, text or type(exc).__name__)
 
             try:
-                nc = await nats.connect(
-                    self.url,
-                    name=self.name,
-                    connect_timeout=self.connect_timeout_s,
-                    reconnect_time_wait=self.reconnect_wait_s,
-                    max_reconnect_attempts=1,  # at connect: two quick tries, then give up
-                    pending_size=0,  # nothing buffered while disconnected (module docstring)
-                    disconnected_cb=on_disconnect,
-                    reconnected_cb=on_reconnect,
-                    error_cb=on_error,
+                # bounded: nats-py retries a failed TLS handshake without end
+                nc = await asyncio.wait_for(
+                    nats.connect(
+                        self._url,
+                        name=self.name,
+                        connect_timeout=self.connect_timeout_s,
+                        reconnect_time_wait=self.reconnect_wait_s,
+                        max_reconnect_attempts=1,  # at connect: two quick tries, then give up
+                        pending_size=0,  # nothing buffered while disconnected (docstring)
+                        disconnected_cb=on_disconnect,
+                        reconnected_cb=on_reconnect,
+                        error_cb=on_error,
+                        **self.auth.nats_options(self._url),
+                    ),
+                    2 * self.connect_timeout_s + self.reconnect_wait_s + 1.0,
                 )
-            except (TimeoutError, OSError, nats.errors.Error) as exc:
+            except nats.errors.Error as exc:
+                if any("authorization" in t.lower() for t in (str(exc), *seen)):
+                    raise UplinkError(
+                        f"NATS at {self.url} refused the credentials ({exc}); check "
+                        "--nats-creds / --nats-user / --nats-password",
+                        transient=False,
+                    ) from None
                 raise UplinkError(
                     f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
                     "check that nats-server runs there and the URL's host and port"
+                ) from None
+            except (TimeoutError, OSError) as exc:
+                tls = " and, for tls://, --broker-ca" if self._url.startswith("tls:") else ""
+                raise UplinkError(
+                    f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
+                    f"check that nats-server runs there, the URL's host and port{tls}"
                 ) from None
             nc.options["max_reconnect_attempts"] = -1  # once connected: reconnect forever
             self._nc = nc
@@ -133,7 +177,7 @@ class NatsUplink:
         from nats import errors
 
         check_kind(kind)
-        subject = nats_subject(kind, vehicle_id)
+        subject = nats_subject(kind, vehicle_id, self.prefix)
         nc, lost = await self._connection()
         try:
             if kind != "telemetry":
@@ -152,7 +196,7 @@ class NatsUplink:
         except errors.NoRespondersError:
             raise UplinkError(
                 f"no service takes telemetry on {subject} at {self.url}; check that "
-                f"busenergy serve runs with --nats {self.url}"
+                f"busenergy serve runs with --nats {self.url} and --subject-prefix {self.prefix}"
             ) from None
         except (TimeoutError, errors.TimeoutError, errors.FlushTimeoutError):
             raise UplinkError(

@@ -33,18 +33,21 @@ import uuid
 from typing import TYPE_CHECKING, Any
 
 from busenergy.errors import InputError
+from busenergy.service.security import IngestGuard, attach_guard
 from busenergy.service.transports._common import (
     Outbox,
     StatsCollector,
     TransportStats,
+    dead_letter_sink,
     encode_predictions,
     encode_trip,
     ingest_message,
     register_stats,
     unregister_stats,
 )
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
 from busenergy.uplink.mqtt import mqtt_client, parse_mqtt_url
-from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, mqtt_topic
+from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, check_prefix, mqtt_topic
 
 if TYPE_CHECKING:
     import aiomqtt
@@ -54,7 +57,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("busenergy.service.mqtt")
 
-#: What the transport subscribes to (without a shared-subscription group).
+#: What the transport subscribes to (default prefix, without a shared-subscription group).
 TELEMETRY_TOPIC = f"{PREFIX}/telemetry/+"
 
 
@@ -81,6 +84,13 @@ class MqttTransport:
         Prediction/trip messages waiting to be published at most [1].
     max_inflight : int
         QoS 1 messages this client has unacknowledged by the broker at most [1].
+    prefix : str
+        First level of the topics (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        The service's MQTT user, password and TLS (:mod:`busenergy.uplink.auth`).
+    guard : IngestGuard, optional
+        Limits and dead letters shared with the service's other transports (default: one
+        of this transport's own, :class:`~busenergy.service.security.IngestLimits`).
     """
 
     transport = "mqtt"
@@ -99,9 +109,17 @@ class MqttTransport:
         ack_qos: int = 1,
         outbox: int = 20_000,
         max_inflight: int = 20,
+        prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
+        guard: IngestGuard | None = None,
     ) -> None:
         parse_mqtt_url(url)
-        self.url = url
+        self._url = url
+        self.url = redact_url(url)  # in logs and /healthz
+        self.auth = auth
+        self.guard = guard if guard is not None else IngestGuard()
+        self.prefix = check_prefix(prefix)
+        telemetry = mqtt_topic("telemetry", "+", self.prefix)
         if predictions_qos not in (0, 1, 2) or ack_qos not in (0, 1, 2):
             raise InputError("predictions_qos and ack_qos must be 0, 1 or 2")
         if not 0 < reconnect_wait_s <= reconnect_max_s or connect_timeout_s <= 0:
@@ -111,7 +129,7 @@ class MqttTransport:
         if connect_attempts < 1:
             raise InputError(f"connect_attempts must be >= 1, got {connect_attempts}")
         self.group = group
-        self.topic = f"$share/{group}/{TELEMETRY_TOPIC}" if group else TELEMETRY_TOPIC
+        self.topic = f"$share/{group}/{telemetry}" if group else telemetry
         self.client_id = client_id or f"busenergy-serve-{uuid.uuid4().hex[:10]}"
         self.connect_timeout_s = connect_timeout_s
         self.connect_attempts = connect_attempts
@@ -128,6 +146,9 @@ class MqttTransport:
         self._stopping = False
         self._outbox = Outbox("mqtt", self.stats, outbox, errors=self._errors())
         self._collector = StatsCollector("mqtt", self.stats, lambda: self.connected)
+        self._sink = dead_letter_sink(
+            "mqtt", self._outbox, lambda reason: f"{self.prefix}/deadletter/{reason}", 1
+        )
 
     @staticmethod
     def _errors() -> tuple[type[BaseException], ...]:
@@ -172,6 +193,8 @@ class MqttTransport:
         self._outbox.start(self._publish)
         service.listeners.append(self)
         register_stats(service, self._collector)
+        attach_guard(service, self.guard)
+        self.guard.sinks.append(self._sink)
         self._task = asyncio.get_running_loop().create_task(
             self._run(client), name="busenergy-mqtt-ingest"
         )
@@ -180,7 +203,11 @@ class MqttTransport:
     async def _connect(self) -> aiomqtt.Client:
         """One connection attempt: connected and subscribed, or an MqttError/OSError."""
         client = mqtt_client(
-            self.url, self.client_id, self.connect_timeout_s, max_inflight=self.max_inflight
+            self._url,
+            self.client_id,
+            self.connect_timeout_s,
+            max_inflight=self.max_inflight,
+            auth=self.auth,
         )
         await client.__aenter__()
         try:
@@ -239,6 +266,8 @@ class MqttTransport:
         service = self.service
         if service is not None and self in service.listeners:
             service.listeners.remove(self)
+        if self._sink in self.guard.sinks:
+            self.guard.sinks.remove(self._sink)
         client = self._client
         if client is not None:
             try:
@@ -268,7 +297,7 @@ class MqttTransport:
         vehicle_id = topic.rsplit("/", 1)[-1]
         payload = message.payload
         data = payload if isinstance(payload, bytes | bytearray) else str(payload).encode()
-        ack = ingest_message(service, "mqtt", bytes(data), self.stats, vehicle_id)
+        ack = ingest_message(service, "mqtt", bytes(data), self.stats, vehicle_id, self.guard)
         props = message.properties
         response_topic = getattr(props, "ResponseTopic", None) if props is not None else None
         if response_topic:
@@ -300,14 +329,16 @@ class MqttTransport:
     def on_predictions(self, vehicle_id: str, predictions: list[Prediction]) -> None:
         """Queue one PredictionBatch on ``busenergy/predictions/<vehicle_id>``."""
         self._outbox.put(
-            mqtt_topic("predictions", vehicle_id),
+            mqtt_topic("predictions", vehicle_id, self.prefix),
             encode_predictions(predictions),
             self.predictions_qos,
         )
 
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``busenergy/trips/<vehicle_id>`` (QoS 1)."""
-        self._outbox.put(mqtt_topic("trips", summary.vehicle_id), encode_trip(summary), 1)
+        self._outbox.put(
+            mqtt_topic("trips", summary.vehicle_id, self.prefix), encode_trip(summary), 1
+        )
 
     async def _publish(self, topic: str, payload: bytes, qos: int) -> None:
         client = self._client

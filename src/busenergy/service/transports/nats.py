@@ -31,17 +31,20 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 from busenergy.errors import InputError
+from busenergy.service.security import IngestGuard, attach_guard
 from busenergy.service.transports._common import (
     Outbox,
     StatsCollector,
     TransportStats,
+    dead_letter_sink,
     encode_predictions,
     encode_trip,
     ingest_message,
     register_stats,
     unregister_stats,
 )
-from busenergy.uplink.protocol import PREFIX, UplinkError, nats_subject
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
+from busenergy.uplink.protocol import PREFIX, UplinkError, check_prefix, nats_subject
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
@@ -53,7 +56,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("busenergy.service.nats")
 
-#: What the transport subscribes to.
+#: What the transport subscribes to (with the default prefix).
 TELEMETRY_SUBJECT = f"{PREFIX}.telemetry.*"
 
 
@@ -61,7 +64,10 @@ def check_nats_url(url: str) -> str:
     """Return ``url`` when it is a ``nats://`` (or ``tls://``) URL; else InputError."""
     parts = urlsplit(url)
     if parts.scheme not in ("nats", "tls") or not parts.hostname:
-        raise InputError(f"--nats {url!r} is not a NATS URL; give e.g. nats://127.0.0.1:4222")
+        raise InputError(
+            f"--nats {redact_url(url)!r} is not a NATS URL; give e.g. nats://127.0.0.1:4222 "
+            "(tls:// for TLS)"
+        )
     return url
 
 
@@ -87,6 +93,13 @@ class NatsTransport:
         Outputs nats-py buffers while reconnecting [bytes].
     outbox : int
         Prediction/trip messages waiting to be published at most [1].
+    prefix : str
+        First token of the subjects (``--subject-prefix``; default ``busenergy``).
+    auth : BrokerAuth
+        The service's NATS credentials and TLS (:mod:`busenergy.uplink.auth`).
+    guard : IngestGuard, optional
+        Limits and dead letters shared with the service's other transports (default: one
+        of this transport's own, :class:`~busenergy.service.security.IngestLimits`).
     """
 
     transport = "nats"
@@ -102,8 +115,16 @@ class NatsTransport:
         reconnect_wait_s: float = 0.5,
         pending_bytes: int = 4 * 1024 * 1024,
         outbox: int = 20_000,
+        prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
+        guard: IngestGuard | None = None,
     ) -> None:
-        self.url = check_nats_url(url)
+        self._url = check_nats_url(url)
+        self.url = redact_url(url)  # in logs and /healthz
+        self.auth = auth
+        self.guard = guard if guard is not None else IngestGuard()
+        self.prefix = check_prefix(prefix)
+        self.subject = nats_subject("telemetry", "*", self.prefix)
         if connect_timeout_s <= 0 or reconnect_wait_s <= 0:
             raise InputError("connect_timeout_s and reconnect_wait_s must be > 0 s")
         if connect_attempts < 1:
@@ -124,6 +145,9 @@ class NatsTransport:
         )
         self._outbox = Outbox("nats", self.stats, outbox, errors=self._errors)
         self._collector = StatsCollector("nats", self.stats, lambda: self.connected)
+        self._sink = dead_letter_sink(
+            "nats", self._outbox, lambda reason: f"{self.prefix}.deadletter.{reason}", 0
+        )
 
     @staticmethod
     def _publish_errors() -> tuple[type[BaseException], ...]:
@@ -166,32 +190,41 @@ class NatsTransport:
 
         try:
             # a finite number of attempts now; once connected, reconnect forever (below)
-            nc = await nats.connect(
-                self.url,
-                name=self.name,
-                connect_timeout=self.connect_timeout_s,
-                reconnect_time_wait=self.reconnect_wait_s,
-                max_reconnect_attempts=self.connect_attempts,
-                pending_size=self.pending_bytes,
-                error_cb=on_error,
-                disconnected_cb=on_disconnect,
-                reconnected_cb=on_reconnect,
+            # bounded: nats-py retries a failed TLS handshake without end
+            nc = await asyncio.wait_for(
+                nats.connect(
+                    self._url,
+                    name=self.name,
+                    connect_timeout=self.connect_timeout_s,
+                    reconnect_time_wait=self.reconnect_wait_s,
+                    max_reconnect_attempts=self.connect_attempts,
+                    pending_size=self.pending_bytes,
+                    error_cb=on_error,
+                    disconnected_cb=on_disconnect,
+                    reconnected_cb=on_reconnect,
+                    **self.auth.nats_options(self._url),
+                ),
+                (self.connect_attempts + 1) * (self.connect_timeout_s + self.reconnect_wait_s)
+                + 1.0,
             )
         except (TimeoutError, OSError, nats.errors.Error) as exc:
             raise UplinkError(
                 f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
-                "check that nats-server is running there and the URL's host and port"
+                "check that nats-server is running there, the URL's host and port, and the "
+                "credentials (--nats-creds / --nats-user / --nats-password)"
             ) from None
         nc.options["max_reconnect_attempts"] = -1
         self._nc = nc
-        self._sub = await nc.subscribe(TELEMETRY_SUBJECT, queue=self.queue, cb=self._on_message)
+        self._sub = await nc.subscribe(self.subject, queue=self.queue, cb=self._on_message)
         await nc.flush()
         self._outbox.start(self._publish)
         service.listeners.append(self)
         register_stats(service, self._collector)
+        attach_guard(service, self.guard)
+        self.guard.sinks.append(self._sink)
         log.info(
             "nats: taking telemetry on %s at %s%s",
-            TELEMETRY_SUBJECT,
+            self.subject,
             self.url,
             f" (queue group {self.queue})" if self.queue else "",
         )
@@ -208,6 +241,8 @@ class NatsTransport:
         service = self.service
         if service is not None and self in service.listeners:
             service.listeners.remove(self)
+        if self._sink in self.guard.sinks:
+            self.guard.sinks.remove(self._sink)
         sub, self._sub = self._sub, None
         if sub is not None and nc.is_connected:
             try:
@@ -234,7 +269,7 @@ class NatsTransport:
         if service is None:
             return
         vehicle_id = msg.subject.rsplit(".", 1)[-1]
-        ack = ingest_message(service, "nats", msg.data, self.stats, vehicle_id)
+        ack = ingest_message(service, "nats", msg.data, self.stats, vehicle_id, self.guard)
         if msg.reply:
             nc = self._nc
             try:
@@ -250,11 +285,15 @@ class NatsTransport:
     # ------------------------------------------------------------------ outputs
     def on_predictions(self, vehicle_id: str, predictions: list[Prediction]) -> None:
         """Queue one PredictionBatch on ``busenergy.predictions.<vehicle_id>``."""
-        self._outbox.put(nats_subject("predictions", vehicle_id), encode_predictions(predictions))
+        self._outbox.put(
+            nats_subject("predictions", vehicle_id, self.prefix), encode_predictions(predictions)
+        )
 
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``busenergy.trips.<vehicle_id>``."""
-        self._outbox.put(nats_subject("trips", summary.vehicle_id), encode_trip(summary))
+        self._outbox.put(
+            nats_subject("trips", summary.vehicle_id, self.prefix), encode_trip(summary)
+        )
 
     async def _publish(self, subject: str, payload: bytes, qos: int) -> None:
         nc = self._nc
