@@ -5,7 +5,8 @@
     BusEnergyError (Exception)
      ├── InputError (ValueError)          bad user input: files, columns, options
      │    ├── TelemetryError              a telemetry file that cannot be read at all
-     │    └── RoutesError                 a routes file that is malformed
+     │    ├── RoutesError                 a routes file that is malformed
+     │    └── ScheduleError               a schedule (blocks of trips) that is malformed
      ├── UnknownRouteError (KeyError)     a route id that the routes file does not hold
      ├── ProfileError (ValueError)        a profile that is missing, unhealthy or corrupt
      ├── StoreError (RuntimeError)        the store cannot be opened, migrated or written
@@ -32,6 +33,10 @@ class TelemetryError(InputError):
 
 class RoutesError(InputError):
     """A routes file that is malformed (missing keys, values out of range)."""
+
+
+class ScheduleError(InputError):
+    """A schedule file (blocks of planned trips) that is malformed or inconsistent."""
 
 
 class UnknownRouteError(BusEnergyError, KeyError):
