@@ -507,6 +507,11 @@ def create_app(service: FleetService, settings: ApiSettings | None = None) -> Fa
         except WebSocketDisconnect:
             return
 
+    # planning (busenergy.service.planning): block plans, alerts, energy maps
+    from busenergy.service.planning import add_planning_routes
+
+    add_planning_routes(app, service)
+
     # the display (busenergy.web): the page at /, its files at /static, its read-only API
     from busenergy.web import mount_web
 

@@ -118,6 +118,32 @@ def serve_cmd(
             help="Log every HTTP request.",
         ),
     ] = False,
+    schedule: Annotated[
+        Path | None,
+        typer.Option(
+            "--schedule",
+            envvar="BUSENERGY_SCHEDULE",
+            help="Schedule CSV of the buses' blocks: forecast each bus's SoC at the end of "
+            "its remaining trips and raise re-scheduling alerts (docs/formats.md).",
+        ),
+    ] = None,
+    reserve_pct: Annotated[
+        float,
+        typer.Option(
+            "--reserve-pct",
+            envvar="BUSENERGY_RESERVE_PCT",
+            help="SoC reserve [%]: an alert when a trip of a block would end below it.",
+        ),
+    ] = 20.0,
+    capacity_kwh: Annotated[
+        float | None,
+        typer.Option(
+            "--capacity-kwh",
+            envvar="BUSENERGY_CAPACITY_KWH",
+            help="Battery capacity [kWh]; default: battery_capacity_kwh or bus_type of the "
+            "routes file.",
+        ),
+    ] = None,
 ) -> None:
     """Run the fleet service: live predictions of every bus over HTTP, SSE and brokers."""
     from busenergy.console import UsageFailure
@@ -154,6 +180,9 @@ def serve_cmd(
                 api=ApiSettings(max_body_bytes=max_body_bytes, keepalive_s=keepalive),
                 log_level=log_level.lower(),
                 access_log=access_log,
+                schedule=schedule,
+                reserve_pct=reserve_pct,
+                capacity_kwh=capacity_kwh,
             )
         except ValueError as exc:  # a settings dataclass's range check
             raise UsageFailure(str(exc)) from None

@@ -18,10 +18,11 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from busenergy.planning.alerts import Alert
 from busenergy.records import Prediction, TripSummary
 
-#: Event kinds on the stream.
-EVENT_KINDS: tuple[str, ...] = ("prediction", "trip")
+#: Event kinds on the stream (``alert``: re-scheduling messages, busenergy.service.planning).
+EVENT_KINDS: tuple[str, ...] = ("prediction", "trip", "alert")
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,14 +34,14 @@ class Event:
     id : int
         Monotonic event id within this service run [1].
     kind : str
-        ``prediction`` or ``trip``.
-    data : Prediction or TripSummary
+        ``prediction``, ``trip`` or ``alert``.
+    data : Prediction, TripSummary or Alert
         The payload.
     """
 
     id: int
     kind: str
-    data: Prediction | TripSummary
+    data: Prediction | TripSummary | Alert
 
     @property
     def vehicle_id(self) -> str:
@@ -132,7 +133,7 @@ class EventHub:
         self.subscriptions: list[Subscription] = []
         self.overflowed_total = 0
 
-    def publish(self, kind: str, data: Prediction | TripSummary) -> Event:
+    def publish(self, kind: str, data: Prediction | TripSummary | Alert) -> Event:
         """Make an event of ``data``, keep it in the ring and hand it to every subscriber."""
         self.last_id += 1
         event = Event(self.last_id, kind, data)

@@ -90,6 +90,13 @@ class ServeConfig:
         ``debug``, ``info``, ``warning`` or ``error``.
     access_log : bool
         Log every HTTP request (uvicorn's access log).
+    schedule : Path or None
+        Schedule CSV of the buses' blocks (busenergy.planning); None: no block forecasts.
+    reserve_pct : float
+        SoC every leg of a block must end above; below it an alert is raised [%].
+    capacity_kwh : float or None
+        Battery capacity of the block forecasts; None: from the routes file
+        (``battery_capacity_kwh``, else ``bus_type``) [kWh].
     """
 
     routes: Path
@@ -105,6 +112,9 @@ class ServeConfig:
     shutdown_timeout_s: float = 5.0
     log_level: str = "info"
     access_log: bool = False
+    schedule: Path | None = None
+    reserve_pct: float = 20.0
+    capacity_kwh: float | None = None
 
     def __post_init__(self) -> None:
         if not self.store:
@@ -310,6 +320,10 @@ async def run_service(
     started: list[tuple[str, Transport]] = []
     try:
         service = FleetService(routes, store, config.engine, config.service)
+        if config.schedule is not None:
+            from busenergy.service.planning import start_planning
+
+            start_planning(service, config.schedule, config.reserve_pct, config.capacity_kwh)
         app = create_app(service, config.api)
         sock = _bind(config.host, config.port)
         url = _url(config.host, sock.getsockname()[1])

@@ -30,6 +30,7 @@ from collections import OrderedDict
 from collections.abc import AsyncIterator, Callable, Iterable
 from typing import Any
 
+from busenergy.planning.alerts import Alert
 from busenergy.records import Prediction, TripSummary
 from busenergy.service.core import FleetService
 from busenergy.service.hub import Event, Subscription
@@ -54,10 +55,12 @@ def dumps(value: Any) -> str:
     return json.dumps(json_safe(value), separators=(",", ":"), allow_nan=False)
 
 
-def record_json(data: Prediction | TripSummary) -> dict[str, Any]:
-    """A prediction or trip as the API's JSON object (the wire's JSON mapping, NaN as None)."""
+def record_json(data: Prediction | TripSummary | Alert) -> dict[str, Any]:
+    """A prediction, trip or alert as the API's JSON object (the wire's JSON mapping)."""
     from busenergy.wire import prediction_to_json, trip_to_json
 
+    if isinstance(data, Alert):
+        return data.to_dict()
     if isinstance(data, Prediction):
         return prediction_to_json(data)
     return trip_to_json(data)

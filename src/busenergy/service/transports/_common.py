@@ -25,6 +25,7 @@ from busenergy.uplink.protocol import REJECTED, UNAVAILABLE, Ack
 if TYPE_CHECKING:
     from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 
+    from busenergy.planning.alerts import Alert
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
 
@@ -219,6 +220,14 @@ def encode_trip(summary: TripSummary) -> bytes:
     from busenergy.wire import encode_prediction_batch
 
     return encode_prediction_batch([], [summary])
+
+
+def encode_alert(alert: Alert) -> bytes:
+    """A re-scheduling alert as the alerts subject's payload: UTF-8 JSON, NaN as null
+    (docs/formats.md "Alerts"; the protobuf schema has no alert message)."""
+    from busenergy.service.stream import dumps
+
+    return dumps(alert.to_dict()).encode("utf-8")
 
 
 #: Publishes one message: (target subject or topic, payload, MQTT QoS).

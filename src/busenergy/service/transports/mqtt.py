@@ -37,6 +37,7 @@ from busenergy.service.transports._common import (
     Outbox,
     StatsCollector,
     TransportStats,
+    encode_alert,
     encode_predictions,
     encode_trip,
     ingest_message,
@@ -49,6 +50,7 @@ from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, mqtt_topic
 if TYPE_CHECKING:
     import aiomqtt
 
+    from busenergy.planning.alerts import Alert
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
 
@@ -308,6 +310,10 @@ class MqttTransport:
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``busenergy/trips/<vehicle_id>`` (QoS 1)."""
         self._outbox.put(mqtt_topic("trips", summary.vehicle_id), encode_trip(summary), 1)
+
+    def on_alert(self, alert: Alert) -> None:
+        """Queue a re-scheduling alert (JSON) on ``busenergy/alerts/<vehicle_id>`` (QoS 1)."""
+        self._outbox.put(f"{PREFIX}/alerts/{alert.vehicle_id}", encode_alert(alert), 1)
 
     async def _publish(self, topic: str, payload: bytes, qos: int) -> None:
         client = self._client

@@ -35,6 +35,7 @@ from busenergy.service.transports._common import (
     Outbox,
     StatsCollector,
     TransportStats,
+    encode_alert,
     encode_predictions,
     encode_trip,
     ingest_message,
@@ -48,6 +49,7 @@ if TYPE_CHECKING:
     from nats.aio.msg import Msg
     from nats.aio.subscription import Subscription
 
+    from busenergy.planning.alerts import Alert
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
 
@@ -255,6 +257,10 @@ class NatsTransport:
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``busenergy.trips.<vehicle_id>``."""
         self._outbox.put(nats_subject("trips", summary.vehicle_id), encode_trip(summary))
+
+    def on_alert(self, alert: Alert) -> None:
+        """Queue a re-scheduling alert (JSON) on ``busenergy.alerts.<vehicle_id>``."""
+        self._outbox.put(f"{PREFIX}.alerts.{alert.vehicle_id}", encode_alert(alert))
 
     async def _publish(self, subject: str, payload: bytes, qos: int) -> None:
         nc = self._nc
