@@ -238,6 +238,180 @@ def profile_show(
         _print_table(table)
 
 
+@profile_app.command("map")
+def profile_map(
+    routes: RoutesOpt,
+    route: Annotated[str, typer.Option("--route", help="Route id to map.")],
+    out_path: Annotated[Path, typer.Option("--out", help="GeoJSON file to write.")],
+    store: StoreOpt = "busenergy.sqlite",
+    segment_m: Annotated[float, typer.Option("--segment-m", help="Segment length [m].")] = 200.0,
+    mass_kg: Annotated[
+        float | None,
+        typer.Option("--mass-kg", help="Bus mass [kg]; default: the route's unladen mass."),
+    ] = None,
+) -> None:
+    """Write the route's reference energy per segment (kWh/km) as GeoJSON."""
+    with _errors():
+        import json
+
+        from busenergy.routes import load_routes
+        from busenergy.service.planning import route_energy_map
+        from busenergy.service.stream import json_safe
+        from busenergy.store import open_store
+
+        route_set = load_routes(routes)
+        _check_output("--out", out_path)
+        with open_store(store, create=False) as st:
+            doc = route_energy_map(route_set, st, route, segment_m, mass_kg)
+        tmp = out_path.with_name(out_path.name + ".tmp")
+        tmp.write_text(json.dumps(json_safe(doc), allow_nan=False), encoding="utf-8")
+        tmp.replace(out_path)
+        p = doc["properties"]
+        out.print(
+            f"energy map of route {route}: {len(doc['features'])} segments of {segment_m:g} m, "
+            f"{p['total_kwh']:.2f} kWh at {p['mass_kg']:.0f} kg (drive {p['drive_kwh']:.2f}, "
+            f"aux {p['aux_kwh']:.2f}), mean {p['mean_kwh_per_km']:.2f} kWh/km, profile "
+            f"{p['profile_kind']} #{p['profile_version']}, line: {p['geometry_source']} "
+            f"-> {out_path}"
+        )
+
+
+@app.command("plan")
+def plan_cmd(
+    schedule: Annotated[Path, typer.Option("--schedule", help="Schedule CSV of the blocks.")],
+    routes: RoutesOpt,
+    store: StoreOpt = "busenergy.sqlite",
+    soc_pct: Annotated[
+        float, typer.Option("--soc-pct", help="SoC at the start of the forecast [%].")
+    ] = 100.0,
+    reserve_pct: Annotated[
+        float, typer.Option("--reserve-pct", help="SoC every trip must end above [%].")
+    ] = 20.0,
+    capacity_kwh: Annotated[
+        float | None,
+        typer.Option(
+            "--capacity-kwh",
+            help="Battery capacity [kWh]; default: battery_capacity_kwh or bus_type of the "
+            "routes file.",
+        ),
+    ] = None,
+    at: Annotated[
+        str | None,
+        typer.Option(
+            "--at",
+            help="Forecast from this time (seconds, HH:MM[:SS] or ISO): the legs departing "
+            "at or after it; default: each block's first departure.",
+        ),
+    ] = None,
+    block: Annotated[str | None, typer.Option("--block", help="Only this block.")] = None,
+    out_path: Annotated[Path | None, typer.Option("--out", help="Plan CSV to write.")] = None,
+) -> None:
+    """Forecast the SoC at the end of each trip of each block (deadhead and layover included)."""
+    with _errors():
+        from busenergy.planning import PLAN_COLUMNS, PlanSettings, forecast_block, parse_time_s
+        from busenergy.planning import read_schedule as _read_schedule
+        from busenergy.planning.forecast import bases_from_store
+        from busenergy.routes import load_routes
+        from busenergy.service.planning import capacity_of
+        from busenergy.store import open_store
+
+        route_set = load_routes(routes)
+        blocks = _read_schedule(schedule)
+        if block is not None:
+            blocks = [b for b in blocks if b.block_id == block]
+            if not blocks:
+                raise UsageFailure(f"--block {block}: not in {schedule}")
+        _check_output("--out", out_path)
+        used = sorted({leg.route_id for b in blocks for leg in b.legs if leg.is_trip})
+        cap = capacity_kwh if capacity_kwh is not None else capacity_of(route_set, used)
+        if cap is None:
+            raise UsageFailure(
+                "no battery capacity known: give --capacity-kwh or battery_capacity_kwh "
+                "(or bus_type) in the routes file"
+            )
+        settings = PlanSettings(capacity_kwh=cap, reserve_pct=reserve_pct)
+        with open_store(store, create=False) as st:
+            bases, problems = bases_from_store(st, route_set, used, settings)
+        for problem in problems:
+            err.print(f"  warning: {problem}", markup=False, highlight=False)
+        at_s = parse_time_s(at, "--at") if at is not None else None
+        rows: list[dict[str, Any]] = []
+        alerts = 0
+        for b in blocks:
+            now = b.legs[0].departure_s if at_s is None else at_s
+            fc = forecast_block(b, soc_pct, now, bases, settings)
+            rows.extend(fc.rows())
+            table = Table(
+                title=f"block {b.block_id}"
+                + (f" (vehicle {b.vehicle_id})" if b.vehicle_id else "")
+                + f": SoC {soc_pct:g} % now, reserve {reserve_pct:g} %, {cap:g} kWh"
+            )
+            for col in (
+                "trip",
+                "route",
+                "dep",
+                "arr",
+                "trip kWh",
+                "deadhead kWh",
+                "layover kWh",
+                "SoC end %",
+                "90 % band",
+                "flag",
+            ):
+                table.add_column(
+                    col, justify="left" if col in ("trip", "route", "flag") else "right"
+                )
+            for leg in fc.legs:
+                flag = "BELOW RESERVE" if leg.below_reserve else leg.flags
+                table.add_row(
+                    leg.trip_id,
+                    leg.route_id or "(deadhead)",
+                    _clock(leg.departure_s),
+                    _clock(leg.arrival_s),
+                    f"{leg.trip_kwh:.1f}",
+                    f"{leg.deadhead_kwh:.1f}",
+                    f"{leg.layover_kwh:.2f}",
+                    f"{leg.soc_end_pct:.1f}",
+                    f"{leg.soc_end_low_pct:.1f}..{leg.soc_end_high_pct:.1f}",
+                    flag,
+                    style="bold red" if leg.below_reserve else None,
+                )
+            _print_table(table)
+            first = fc.first_below
+            if first is not None:
+                alerts += 1
+                out.print(
+                    f"re-schedule: block {b.block_id} ends {first.trip_id} at "
+                    f"{first.soc_end_pct:.1f} %, below the {reserve_pct:g} % reserve",
+                    markup=False,
+                    highlight=False,
+                )
+        if out_path is not None:
+            tmp = out_path.with_name(out_path.name + ".tmp")
+            with tmp.open("w", newline="", encoding="utf-8") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(PLAN_COLUMNS))
+                w.writeheader()
+                w.writerows(rows)
+            tmp.replace(out_path)
+        out.print(
+            f"{len(blocks)} blocks, {len(rows)} legs, {alerts} below the reserve"
+            + (f" -> {out_path}" if out_path is not None else "")
+        )
+
+
+def _clock(time_s: float) -> str:
+    """HH:MM of a time of day in seconds, or of a UNIX time (UTC)."""
+    import math
+
+    if not math.isfinite(time_s):
+        return "-"
+    if time_s >= 10 * 86400:
+        from datetime import UTC, datetime
+
+        return datetime.fromtimestamp(time_s, UTC).strftime("%H:%M")
+    return f"{int(time_s // 3600):02d}:{int(time_s % 3600 // 60):02d}"
+
+
 @app.command("replay")
 def replay_cmd(
     files: FilesArg,

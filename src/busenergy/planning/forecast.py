@@ -34,10 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from busenergy.errors import InputError, ProfileError
+from busenergy.errors import BusEnergyError, InputError, ProfileError
 from busenergy.planning.schedule import Block, PlannedLeg
 from busenergy.profiles.profile import RouteProfile
-from busenergy.records import Prediction, TripSummary
+from busenergy.records import Prediction, ProfileStore, TripSummary, choose_profile
+from busenergy.routes.config import RouteSet
 
 #: Flags a leg may carry.
 LEG_FLAGS: tuple[str, ...] = ("no_profile", "no_soc")
@@ -528,3 +529,37 @@ def route_bases(
         for rid, prof in profiles.items()
         if rid in masses_kg
     }
+
+
+def bases_from_store(
+    store: ProfileStore,
+    routes: RouteSet,
+    route_ids: Iterable[str],
+    settings: PlanSettings,
+) -> tuple[dict[str, RouteBasis], list[str]]:
+    """The :class:`RouteBasis` of each route from a store: its active profile (updated,
+    else base, else prior), the routes file's unladen mass, the spread of the store's trips
+    (``list_trips`` when the store has it). Also the problems of the routes left out."""
+    bases: dict[str, RouteBasis] = {}
+    problems: list[str] = []
+    lister = getattr(store, "list_trips", None)
+    for rid in sorted(set(route_ids)):
+        try:
+            route = routes.get(rid)
+            choice, skipped = choose_profile(
+                lambda kind, rid=rid: store.load_profile(rid, kind),  # type: ignore[misc]
+                rid,
+            )
+            if choice is None:
+                raise ProfileError(
+                    f"route {rid!r} has no usable profile"
+                    + (f" ({'; '.join(skipped)})" if skipped else "")
+                    + "; build one with 'busenergy profile build'"
+                )
+            trips: list[TripSummary] = lister(rid) if lister is not None else []
+            bases[rid] = RouteBasis(
+                choice.profile, route.unladen_mass_kg, trip_spread(trips, rid, settings)
+            )
+        except BusEnergyError as exc:
+            problems.append(str(exc))
+    return bases, problems

@@ -118,7 +118,7 @@ def active_profile(store: Any, route_id: str) -> tuple[RouteProfile, int | None]
         if active is not None:
             return active.profile, int(active.profile_id)
     else:
-        choice, _ = choose_profile(store.load_profile, route_id)
+        choice, _ = choose_profile(lambda kind: store.load_profile(route_id, kind), route_id)
         if choice is not None:
             return choice.profile, None
     raise ProfileError(
