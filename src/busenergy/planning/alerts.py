@@ -96,6 +96,8 @@ def alert_change(forecast: BlockForecast, previous: Alert | None) -> Alert | Non
             message=(
                 f"{forecast.vehicle_id}: block {forecast.block_id} now stays above the "
                 f"{forecast.reserve_pct:g} % reserve (lowest {forecast.min_soc_pct:.1f} %)"
+                if forecast.legs
+                else f"{forecast.vehicle_id}: block {forecast.block_id} finished"
             ),
         )
     if (

@@ -268,8 +268,8 @@ class PlanningMonitor:
             if block is None:
                 return None
             prog = _Progress(block)
-            if now_s is not None:
-                prog.done = block.next_index(now_s) - 1
+            if now_s is not None:  # legs planned to have arrived already count as done
+                prog.done = sum(1 for leg in block.legs if leg.arrival_s < now_s) - 1
             self._progress[vehicle_id] = prog
         return prog
 
