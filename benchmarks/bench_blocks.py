@@ -28,9 +28,14 @@ arrival:
 Methods: **ours** (busenergy.planning: the route profile's normative drive energy at the
 unladen mass plus the auxiliaries over the planned duration, layovers at the profile's mean
 aux power) and **fixed**: a planner's fixed kWh per trip (the mean measured energy of the
-route's training trips), layovers the same as ours. SoC falls by 100 * kWh / 350 kWh (the
-18 m bus's battery); the simulator's SoC counts charge (Ah), so a kWh at a pack voltage
-above nominal moves it less: part of the error below is that conversion, for both methods.
+route's training trips), layovers the same as ours; both convert with the nameplate,
+SoC falls by 100 * kWh / 350 kWh (the 18 m bus's battery). **ours, learned today**: the
+same energies converted with the kWh per percent of SoC that trips show (measured battery
+energy over SoC drop, :func:`busenergy.planning.soc_capacity_kwh`): at block start the
+training trips' figure, at a later departure (and at 50 % of a trip) the bus's own trips
+finished earlier that day, as the live service learns it. The simulator's SoC counts charge
+through the pack's internal resistance and its kWh per percent moves with the season, so
+the nameplate conversion is part of the error of the first two.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ import argparse
 import math
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -54,8 +60,9 @@ from busenergy.planning import (
     PlanSettings,
     RouteBasis,
     RunningTrip,
-    Spread,
+    day_factor,
     forecast_block,
+    soc_capacity_kwh,
     trip_spread,
 )
 from busenergy.records import Prediction, TripSummary
@@ -155,45 +162,64 @@ def halfway_predictions(preds: pd.DataFrame, trips: pd.DataFrame) -> dict[str, d
     return out
 
 
+def _learned(
+    k: int,
+    live: bool,
+    base: PlanSettings,
+    kwh: list[float],
+    soc_start: list[float],
+    soc_end: list[float],
+    normative: list[float],
+) -> tuple[PlanSettings, float]:
+    """kWh per SoC % and the energy factor from the bus's own trips before trip k today (as
+    the live service learns them); else the training figure and 1."""
+    if not live or k == 0:
+        return base, 1.0
+    cap = soc_capacity_kwh(kwh[:k], [soc_start[i] - soc_end[i] for i in range(k)])
+    factor = day_factor(kwh[:k], normative[:k])
+    return (base if cap is None else replace(base, capacity_kwh=cap)), factor
+
+
 def evaluate(
     blocks: list[Block],
     tel: pd.DataFrame,
     truth: pd.DataFrame,
-    methods: dict[str, Any],
-    settings: PlanSettings,
+    methods: dict[str, tuple[Any, PlanSettings]],
     halfway: dict[str, dict[str, Any]],
 ) -> dict[str, dict[str, list[float]]]:
     """Errors (predicted - simulated SoC, percent points) per method and forecast kind."""
     err: dict[str, dict[str, list[float]]] = {m: {} for m in methods}
     inside: dict[str, list[bool]] = {m: [] for m in methods}
     t_true = truth.sort_values("start_time").groupby("vehicle_id", observed=True)
+    ours = methods["ours"][0]
     for b in blocks:
         rows = t_true.get_group(b.vehicle_id)
         start_true = rows["start_time"].to_numpy()
         end_true = rows["end_time"].to_numpy()
         soc_end = [soc_at(tel, b.vehicle_id, t) for t in end_true]
-        for name, bases in methods.items():
+        soc_start = [soc_at(tel, b.vehicle_id, t) for t in start_true]
+        kwh_true = [float(x) for x in rows["battery_kwh"]]
+        normative = [ours[r].profile.normative_kwh(ours[r].mass_kg) for r in rows["route_id"]]
+        for name, (bases, settings) in methods.items():
             e = err[name]
-            fc = forecast_block(
-                b, soc_at(tel, b.vehicle_id, start_true[0]), start_true[0], bases, settings, 0
-            )
+            live = name.startswith("ours, learned")
+
+            day = (kwh_true, soc_start, soc_end, normative)
+            fc = forecast_block(b, soc_start[0], start_true[0], bases, settings, 0)
             for k, leg in enumerate(fc.legs):
                 e.setdefault(f"block start, trip {k + 1}", []).append(leg.soc_end_pct - soc_end[k])
-                e.setdefault("block start, all trip ends", []).append(
-                    leg.soc_end_pct - soc_end[k]
-                )
+                e.setdefault("block start, all trip ends", []).append(leg.soc_end_pct - soc_end[k])
                 inside[name].append(leg.soc_end_low_pct <= soc_end[k] <= leg.soc_end_high_pct)
             for k in range(len(b.legs)):
-                fk = forecast_block(
-                    b, soc_at(tel, b.vehicle_id, start_true[k]), start_true[k], bases, settings, k
-                )
+                st, f = _learned(k, live, settings, *day)
+                fk = forecast_block(b, soc_start[k], start_true[k], bases, st, k, None, f)
                 e.setdefault("at departure, this trip's end", []).append(
                     fk.legs[0].soc_end_pct - soc_end[k]
                 )
                 e.setdefault("at departure, block end", []).append(
                     fk.legs[-1].soc_end_pct - soc_end[-1]
                 )
-            if name != "ours":
+            if not name.startswith("ours"):
                 continue
             for k in range(len(b.legs)):
                 hit = [
@@ -206,8 +232,9 @@ def evaluate(
                 row = hit[0]["row"]
                 p = Prediction(**{f: row[f] for f in Prediction._fields})
                 run = RunningTrip.from_prediction(p, hit[0]["start"])
+                st, f = _learned(k, live, settings, *day)
                 fk = forecast_block(
-                    b, soc_at(tel, b.vehicle_id, p.time), p.time, bases, settings, k, run
+                    b, soc_at(tel, b.vehicle_id, p.time), p.time, bases, st, k, run, f
                 )
                 e.setdefault("at 50 % of trip, this trip's end", []).append(
                     fk.legs[0].soc_end_pct - soc_end[k]
@@ -241,6 +268,14 @@ def main() -> None:
     for rid in routes.ids:
         build_profile(table, routes, rid, store)
     settings = PlanSettings(capacity_kwh=CAPACITY_KWH, reserve_pct=20.0)
+    # the SoC gauge's kWh per percent, from the training trips (as the service learns it)
+    drops = [
+        soc_at(tel_train, r.vehicle_id, r.start_time) - soc_at(tel_train, r.vehicle_id, r.end_time)
+        for r in truth_train.itertuples()
+    ]
+    cap = soc_capacity_kwh(truth_train["battery_kwh"].tolist(), drops)
+    assert cap is not None
+    learned = PlanSettings(capacity_kwh=cap, reserve_pct=20.0)
     bases: dict[str, RouteBasis] = {}
     mean_kwh: dict[str, float] = {}
     running_s: dict[str, float] = {}
@@ -251,14 +286,26 @@ def main() -> None:
         tr = truth_train[truth_train["route_id"] == rid]
         past = [
             TripSummary(
-                r.vehicle_id, rid, f"{rid}-{i}", r.start_time, r.end_time, r.distance_m,
-                r.battery_kwh, prof.normative_kwh(m0), math.nan, "base", "complete",
+                r.vehicle_id,
+                rid,
+                f"{rid}-{i}",
+                r.start_time,
+                r.end_time,
+                r.distance_m,
+                r.battery_kwh,
+                prof.normative_kwh(m0),
+                math.nan,
+                "base",
+                "complete",
             )  # fmt: skip
             for i, r in enumerate(tr.itertuples())
         ]
         bases[rid] = RouteBasis(prof, m0, trip_spread(past, rid, settings))
         mean_kwh[rid] = float(tr["battery_kwh"].mean())
         running_s[rid] = float(tr["duration_s"].median())
+    console.print(
+        f"learned: {cap:.1f} kWh per 100 % of the SoC gauge (nameplate {CAPACITY_KWH:g} kWh)"
+    )
     console.print(
         f"training: {len(truth_train)} trips on {', '.join(d for d, _ in TRAIN)}; profiles "
         + ", ".join(
@@ -268,12 +315,17 @@ def main() -> None:
             for rid in routes.ids
         )
     )
-    out = Table(
-        title=f"Block SoC error, predicted - simulated, percent points ({args.buses} buses x "
-        "8 trips per held-out day, 350 kWh)"
+    shown = (
+        "block start, trip 1",
+        "block start, trip 4",
+        "block start, trip 8",
+        "block start, all trip ends",
+        "at departure, this trip's end",
+        "at departure, block end",
+        "at 50 % of trip, this trip's end",
+        "at 50 % of trip, block end",
     )
-    for col in ("held-out day", "forecast", "method", "n", "mean", "MAE", "max |err|"):
-        out.add_column(col, justify="right")
+    names = ("fixed", "ours", "ours, learned today")
     for label, (date, seed) in HELD_OUT.items():
         res = fleet(geoms, date, seed, args.buses, charger=False)
         truth = res.truth[~res.truth["diverted"]]
@@ -288,37 +340,35 @@ def main() -> None:
             table_from_frame(res.telemetry, label), routes, rstore, EngineSettings(learning=False)
         )
         halfway = halfway_predictions(rep.predictions, rep.trips)
-        methods: dict[str, Any] = {"ours": bases, "fixed": fixed_bases(bases, mean_kwh)}
-        err = evaluate(blocks, res.telemetry, truth, methods, settings, halfway)
+        methods: dict[str, tuple[Any, PlanSettings]] = {
+            "fixed": (fixed_bases(bases, mean_kwh), settings),
+            "ours": (bases, settings),
+            "ours, learned today": (bases, learned),
+        }
+        err = evaluate(blocks, res.telemetry, truth, methods, halfway)
         ambient = float(truth["mean_ambient_c"].mean())
-        keys = [k for k in err["ours"] if not k.startswith("_") and "trip " not in k[-7:]]
-        keys = [k for k in err["ours"] if not k.startswith("_")]
-        for k in keys:
-            for name in methods:
+        out = Table(
+            title=f"{label}, {date}, {ambient:.1f} degC, {len(blocks)} blocks of 8 trips: "
+            "end-of-trip SoC error, MAE (mean) in percent points"
+        )
+        out.add_column("forecast")
+        out.add_column("n", justify="right")
+        for name in names:
+            out.add_column(name, justify="right")
+        for k in shown:
+            cells = []
+            n = 0
+            for name in names:
                 v = np.asarray(err[name].get(k, []))
-                if v.size == 0:
-                    continue
-                out.add_row(
-                    f"{label} {ambient:.0f} degC",
-                    k,
-                    name,
-                    str(v.size),
-                    f"{v.mean():+.2f}",
-                    f"{np.abs(v).mean():.2f}",
-                    f"{np.abs(v).max():.2f}",
-                )
-        for name in methods:
-            out.add_row(
-                f"{label} {ambient:.0f} degC",
-                "block start: simulated SoC inside the band",
-                name,
-                "",
-                f"{err[name]['_band_coverage'][0]:.0%}",
-                "",
-                "",
-            )
-        out.add_section()
-    console.print(out)
+                n = max(n, v.size)
+                cells.append(f"{np.abs(v).mean():.2f} ({v.mean():+.2f})" if v.size else "-")
+            out.add_row(k, str(n), *cells)
+        out.add_row(
+            "block start: simulated SoC inside the 90 % band",
+            "",
+            *(f"{err[name]['_band_coverage'][0]:.0%}" for name in names),
+        )
+        console.print(out)
     console.print(f"whole run {time.perf_counter() - t0:.0f} s")
 
 

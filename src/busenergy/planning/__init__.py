@@ -15,8 +15,10 @@ from busenergy.planning.forecast import (
     RouteBasis,
     RunningTrip,
     Spread,
+    day_factor,
     forecast_block,
     route_bases,
+    soc_capacity_kwh,
     trip_spread,
 )
 from busenergy.planning.schedule import (
@@ -43,11 +45,13 @@ __all__ = [
     "Spread",
     "alert_change",
     "block_of_vehicle",
+    "day_factor",
     "forecast_block",
     "parse_schedule",
     "parse_time_s",
     "read_schedule",
     "route_bases",
+    "soc_capacity_kwh",
     "trip_spread",
     "write_schedule",
 ]

@@ -15,6 +15,13 @@ From the SoC now, each remaining leg takes, in order:
 
 SoC falls by ``100 * energy_kwh / capacity_kwh`` percent points.
 
+**What the bus did today.** Two figures learned from the bus's finished trips correct the
+planned legs (the live service passes them; 1 and the nameplate when it has none):
+``energy_factor`` (:func:`day_factor`), measured over normative energy of its trips today,
+shrunk towards 1 (a winter-trained profile on a summer day, a heavy load pattern), and the
+battery energy per 100 % of its SoC gauge (:func:`soc_capacity_kwh`), which is not the
+nameplate when the gauge counts charge through the pack's losses.
+
 **Uncertainty band.** Past complete trips of a route give the spread of the measured energy
 around the normative one, ``r = measured / normative - 1``; its 5 % and 95 % quantiles
 (``band`` = 0.9) scale each planned leg's energy to a low and a high value. The legs of one
@@ -127,6 +134,49 @@ class Spread:
             raise InputError(f"spread needs finite low <= high, got {self.low}, {self.high}")
         if self.low <= -1.0:
             raise InputError(f"spread low must be > -1, got {self.low}")
+
+
+def soc_capacity_kwh(
+    energy_kwh: Iterable[float], soc_drop_pct: Iterable[float], min_drop_pct: float = 2.0
+) -> float | None:
+    """Battery energy per 100 % of the SoC gauge, learned from trips (issue 12 point 7).
+
+    A gauge that counts charge (Ah), or a pack whose usable energy is not its nameplate,
+    moves by more or less than ``100 * kWh / nameplate`` per trip; the ratio of the trips'
+    measured battery energy to their SoC drop is what converts the forecast's kWh into the
+    gauge's percent: ``100 * sum(energy_kwh) / sum(soc_drop_pct)``. Pairs with a non-finite
+    value or a drop <= 0 are left out; None when the drops add up to less than
+    ``min_drop_pct`` [kWh].
+    """
+    e_sum = d_sum = 0.0
+    for e, d in zip(energy_kwh, soc_drop_pct, strict=True):
+        if math.isfinite(e) and math.isfinite(d) and d > 0.0 and e > 0.0:
+            e_sum += e
+            d_sum += d
+    if d_sum < min_drop_pct:
+        return None
+    return 100.0 * e_sum / d_sum
+
+
+def day_factor(
+    measured_kwh: Iterable[float], normative_kwh: Iterable[float], prior_trips: float = 1.0
+) -> float:
+    """How much more (or less) than normative the bus's trips take today (issue 12 point 3
+    applied to the block): ``1 + w * (sum(measured) / sum(normative) - 1)`` with
+    ``w = n / (n + prior_trips)`` for ``n`` finished trips, so one trip moves the factor
+    half way and no trip leaves it at 1. Pairs with a non-finite or non-positive value are
+    left out [1]."""
+    m_sum = n_sum = 0.0
+    n = 0
+    for m, e in zip(measured_kwh, normative_kwh, strict=True):
+        if math.isfinite(m) and math.isfinite(e) and m > 0.0 and e > 0.0:
+            m_sum += m
+            n_sum += e
+            n += 1
+    if n == 0:
+        return 1.0
+    w = n / (n + prior_trips)
+    return 1.0 + w * (m_sum / n_sum - 1.0)
 
 
 def trip_spread(trips: Iterable[TripSummary], route_id: str, settings: PlanSettings) -> Spread:
@@ -416,6 +466,7 @@ def forecast_block(
     settings: PlanSettings,
     start_index: int | None = None,
     running: RunningTrip | None = None,
+    energy_factor: float = 1.0,
 ) -> BlockForecast:
     """SoC at the end of each remaining leg of ``block`` (see the module docstring).
 
@@ -437,12 +488,17 @@ def forecast_block(
         leg ``running`` matches, else the first leg departing at or after ``now_s``.
     running : RunningTrip, optional
         The trip the bus is on.
+    energy_factor : float
+        Scales every planned leg's energy (trip, deadhead, layover): what the bus's trips
+        today show against their normative energy (:func:`day_factor`) [1].
 
     Returns
     -------
     BlockForecast
         One :class:`LegForecast` per remaining leg.
     """
+    if not (math.isfinite(energy_factor) and energy_factor > 0.0):
+        raise InputError(f"energy_factor must be > 0, got {energy_factor}")
     if not (math.isfinite(soc_now_pct) and 0.0 <= soc_now_pct <= 100.0):
         raise InputError(f"SoC now must be in 0..100 %, got {soc_now_pct}; give --soc-pct")
     if start_index is None:
@@ -477,7 +533,9 @@ def forecast_block(
             if i == start_index and running is None:  # the bus may be in its layover now
                 layover_s = min(leg.layover_s, max(0.0, leg.departure_s - now_s))
                 deadhead = now_s <= leg.departure_s - leg.layover_s
-            trip, dead, lay = _leg_energy(leg, basis, settings, layover_s, deadhead)
+            trip, dead, lay = (
+                energy_factor * x for x in _leg_energy(leg, basis, settings, layover_s, deadhead)
+            )
             lo_e = (trip + dead) * (1 + spread.low) + lay
             hi_e = (trip + dead) * (1 + spread.high) + lay
             if not math.isfinite(trip):

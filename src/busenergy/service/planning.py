@@ -26,7 +26,7 @@ import logging
 import math
 import weakref
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,8 +42,10 @@ from busenergy.planning import (
     RunningTrip,
     alert_change,
     block_of_vehicle,
+    day_factor,
     forecast_block,
     read_schedule,
+    soc_capacity_kwh,
     trip_spread,
 )
 from busenergy.profiles.energy_map import DEFAULT_SEGMENT_M, energy_map, energy_map_geojson
@@ -60,6 +62,8 @@ log = logging.getLogger("busenergy.service.planning")
 #: Battery capacity of the simulator's bus types, used when the routes file names a
 #: ``bus_type`` but no ``battery_capacity_kwh`` (busenergy.sim.vehicles) [kWh].
 BUS_TYPE_CAPACITY_KWH: dict[str, float] = {"18m": 350.0, "12m": 240.0}
+#: Finished trips this recent say what the bus does today (energy factor) [s].
+DAY_S: float = 12 * 3600.0
 #: Alerts kept for ``GET /api/alerts`` (raised and cleared, newest last) [1].
 ALERT_HISTORY: int = 1000
 
@@ -163,6 +167,11 @@ class _Progress:
     forecast: BlockForecast | None = None
     alert: Alert | None = None
     flags: set[str] = field(default_factory=set)
+    soc_at_start: float = math.nan  # SoC when the running trip started
+    trip_kwh: list[float] = field(default_factory=list)  # finished trips' measured energy
+    trip_soc_drop: list[float] = field(default_factory=list)  # and their SoC drop
+    trip_normative: list[float] = field(default_factory=list)  # and normative energy
+    trip_end_s: list[float] = field(default_factory=list)  # and when they ended
 
 
 _MONITORS: weakref.WeakKeyDictionary[FleetService, PlanningMonitor] = weakref.WeakKeyDictionary()
@@ -186,6 +195,12 @@ class PlanningMonitor:
         Capacity, reserve, deadhead and layover energy, band.
     recompute_s : float
         Sample time between forecasts while a trip runs [s].
+    learn_capacity : bool
+        Convert kWh to SoC with what each bus's finished trips show (measured kWh per
+        percent of SoC drop, :func:`~busenergy.planning.soc_capacity_kwh`) once they add
+        up to 2 % of SoC; ``settings.capacity_kwh`` until then. (The planned legs are also
+        scaled by its trips' measured over normative energy of the last 12 h,
+        :meth:`energy_factor`.)
     """
 
     def __init__(
@@ -194,6 +209,7 @@ class PlanningMonitor:
         blocks: Sequence[Block],
         settings: PlanSettings,
         recompute_s: float = 30.0,
+        learn_capacity: bool = True,
     ) -> None:
         if not (math.isfinite(recompute_s) and recompute_s >= 0):
             raise ValueError(f"recompute_s must be >= 0 s, got {recompute_s}")
@@ -201,6 +217,7 @@ class PlanningMonitor:
         self.blocks = tuple(blocks)
         self.settings = settings
         self.recompute_s = recompute_s
+        self.learn_capacity = learn_capacity
         self.alerts: list[Alert] = []
         self._progress: dict[str, _Progress] = {}
         self._bases: dict[str, RouteBasis | None] = {}
@@ -219,6 +236,7 @@ class PlanningMonitor:
             prog.trip = p.trip
             prog.trip_start_s = predictions[0].time
             prog.running = prog.block.locate(p.route_id, prog.trip_start_s, prog.done)
+            prog.soc_at_start = self._soc(vehicle_id)
         prog.latest = p
         if new_trip or p.time - prog.last_forecast_s >= self.recompute_s:
             self._forecast(vehicle_id, prog, p.time)
@@ -234,6 +252,11 @@ class PlanningMonitor:
             idx = prog.block.locate(summary.route_id, summary.start_time, prog.done)
         if idx is not None:
             prog.done = max(prog.done, idx)
+        if summary.status == "complete" and summary.trip == prog.trip:
+            prog.trip_kwh.append(summary.measured_kwh)
+            prog.trip_soc_drop.append(prog.soc_at_start - self._soc(summary.vehicle_id))
+            prog.trip_normative.append(summary.normative_kwh)
+            prog.trip_end_s.append(summary.end_time)
         prog.trip, prog.running, prog.latest = "", None, None
         self._forecast(summary.vehicle_id, prog, summary.end_time)
 
@@ -273,6 +296,32 @@ class PlanningMonitor:
             self._progress[vehicle_id] = prog
         return prog
 
+    def _soc(self, vehicle_id: str) -> float:
+        status = self.service.vehicle(vehicle_id)
+        sample = status.sample if status is not None else None
+        return sample.soc if sample is not None else math.nan
+
+    def capacity_kwh(self, vehicle_id: str) -> tuple[float, str]:
+        """The battery energy per 100 % SoC the bus's forecasts use, and where it comes
+        from (``learned`` from its trips, or ``configured``) [kWh]."""
+        prog = self._progress.get(vehicle_id)
+        if self.learn_capacity and prog is not None:
+            learned = soc_capacity_kwh(prog.trip_kwh, prog.trip_soc_drop)
+            if learned is not None:
+                return learned, "learned"
+        return self.settings.capacity_kwh, "configured"
+
+    def energy_factor(self, vehicle_id: str, now_s: float) -> float:
+        """Measured over normative energy of the bus's trips of the last ``DAY_S``, shrunk
+        towards 1 (:func:`~busenergy.planning.day_factor`) [1]."""
+        prog = self._progress.get(vehicle_id)
+        if prog is None:
+            return 1.0
+        recent = [i for i, t in enumerate(prog.trip_end_s) if now_s - t <= DAY_S]
+        return day_factor(
+            [prog.trip_kwh[i] for i in recent], [prog.trip_normative[i] for i in recent]
+        )
+
     def _basis(self, route_id: str) -> RouteBasis | None:
         if route_id in self._bases:
             return self._bases[route_id]
@@ -307,15 +356,18 @@ class PlanningMonitor:
         if prog.latest is not None and prog.running is not None:
             running = RunningTrip.from_prediction(prog.latest, prog.trip_start_s)
             start = prog.running
+        capacity, _ = self.capacity_kwh(vehicle_id)
+        settings = replace(self.settings, capacity_kwh=capacity)
         try:
             fc = forecast_block(
                 prog.block,
                 soc,
                 now_s,
                 bases,
-                self.settings,
+                settings,
                 min(start, len(prog.block.legs)),
                 running,
+                self.energy_factor(vehicle_id, now_s),
             )
         except BusEnergyError as exc:
             log.warning("planning: vehicle %s not forecast: %s", vehicle_id, exc)
@@ -422,7 +474,9 @@ def add_planning_routes(app: FastAPI, service: FleetService) -> None:
                 f"vehicle {vehicle_id!r} has sent no state of charge yet (telemetry column "
                 "'soc'); its block cannot be forecast",
             )
-        return _json(fc.to_dict())
+        body = fc.to_dict()
+        body["capacity_source"] = m.capacity_kwh(vehicle_id)[1]
+        return _json(body)
 
     @app.get("/api/alerts", tags=["planning"])
     async def alerts(
