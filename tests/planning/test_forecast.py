@@ -219,3 +219,38 @@ def _trip(route_id: str, measured_kwh: float) -> TripSummary:
         profile="base",
         status="complete",
     )
+
+
+def test_soc_capacity_from_trips():
+    from busenergy.planning import soc_capacity_kwh
+
+    # 3 trips of 10, 12, 8 kWh that took 4, 4.8, 3.2 % of SoC: 250 kWh per 100 %
+    assert soc_capacity_kwh([10.0, 12.0, 8.0], [4.0, 4.8, 3.2]) == pytest.approx(250.0)
+    assert soc_capacity_kwh([10.0], [1.0]) is None  # less than 2 % of drop: not yet
+    # the NaN and the negative drop (a charge) are left out: only 10 kWh over 4 % counts
+    assert soc_capacity_kwh([10.0, math.nan, 5.0], [4.0, 3.0, -1.0]) == pytest.approx(250.0)
+
+
+def test_day_factor_shrinks_towards_one():
+    from busenergy.planning import day_factor
+
+    assert day_factor([], []) == 1.0
+    assert day_factor([12.0], [10.0]) == pytest.approx(1.1)  # one trip: half of +20 %
+    assert day_factor([12.0] * 3, [10.0] * 3) == pytest.approx(1.15)  # 3/4 of +20 %
+    assert day_factor([8.0, math.nan], [10.0, 10.0]) == pytest.approx(0.9)
+
+
+def test_energy_factor_scales_the_planned_legs_not_the_running_one():
+    settings = PlanSettings(capacity_kwh=10.0, reserve_pct=0.0, layover_aux_w=3600.0)
+    run = RunningTrip("R-A", 1000.0, 1.0)
+    one = forecast_block(_block(layover_s=600.0), 90.0, 1100.0, _bases(), settings, running=run)
+    more = forecast_block(
+        _block(layover_s=600.0), 90.0, 1100.0, _bases(), settings, running=run,
+        energy_factor=1.2,
+    )  # fmt: skip
+    assert more.legs[0].energy_kwh == one.legs[0].energy_kwh == 1.0
+    for a, b in zip(one.legs[1:], more.legs[1:], strict=True):
+        assert b.energy_kwh == pytest.approx(1.2 * a.energy_kwh)
+        assert b.layover_kwh == pytest.approx(1.2 * a.layover_kwh)
+    with pytest.raises(InputError, match="energy_factor"):
+        forecast_block(_block(), 90.0, 0.0, _bases(), settings, energy_factor=0.0)

@@ -233,3 +233,30 @@ class _alert_subscriber:  # noqa: N801  (used as a context manager)
 
     async def __aexit__(self, *exc: object) -> None:
         await self._close()
+
+
+async def test_monitor_learns_kwh_per_soc_percent_and_the_day_factor(routes, memory_store):
+    """A SoC gauge that falls 100 % per 30 kWh (not the 1,000 kWh configured): after the
+    first trip the bus's forecasts convert with about 30 kWh; its measured over normative
+    energy scales the planned legs."""
+    import numpy as np
+
+    vid = unique_vehicle()
+    day = day_of(vid)
+    p_w = day["battery_voltage"].to_numpy() * day["battery_current"].to_numpy()
+    dt = np.diff(day["time"].to_numpy(), prepend=day["time"].iloc[0])
+    day["soc"] = 80.0 - 100.0 * np.cumsum(p_w * dt) / 3.6e6 / 30.0
+    service, monitor = planned_service(routes, memory_store, day, vid, capacity_kwh=1000.0)
+    batches = batches_of(day)
+    end1 = day.attrs["truth"][0]["end_time"]
+    assert monitor.capacity_kwh(vid) == (1000.0, "configured")
+    k = next(i for i, b in enumerate(batches) if b.samples[0].time > end1 + 10.0)
+    for b in batches[:k]:
+        service.submit(b)
+    cap, source = monitor.capacity_kwh(vid)
+    assert source == "learned" and cap == pytest.approx(30.0, rel=0.05)
+    [trip] = service.trips(vehicle_id=vid)
+    want = 1.0 + 0.5 * (trip.measured_kwh / trip.normative_kwh - 1.0)
+    assert monitor.energy_factor(vid, end1 + 10.0) == pytest.approx(want)
+    plan = monitor.plan(vid)
+    assert plan is not None and plan.capacity_kwh == pytest.approx(cap)
