@@ -77,7 +77,9 @@ TRAIN = (("2026-01-13", 101), ("2026-01-14", 102))
 HELD_OUT = {"Jan (seed 202)": ("2026-01-21", 202), "Jul (seed 303)": ("2026-07-15", 303)}
 
 
-def fleet(geoms: dict[str, Any], date: str, seed: int, buses: int, charger: bool) -> Any:
+def fleet(
+    geoms: dict[str, Any], date: str, seed: int, buses: int, charger: bool, trips: int = 8
+) -> Any:
     pair = ROUTE_PAIRS["401"]
     cfg = FleetConfig(
         routes=tuple(geoms.values()),
@@ -86,7 +88,7 @@ def fleet(geoms: dict[str, Any], date: str, seed: int, buses: int, charger: bool
         n_days=1,
         bus_type="18m",
         seed=seed,
-        trips_per_bus_day=8,
+        trips_per_bus_day=trips,
         charger_at_terminals=charger,
         utc_offset_h=pair.utc_offset_h,
         weather=pair.weather(seed),
@@ -219,6 +221,10 @@ def evaluate(
                 e.setdefault("at departure, block end", []).append(
                     fk.legs[-1].soc_end_pct - soc_end[-1]
                 )
+                if k >= 2:
+                    e.setdefault("at departure of trips 3-8, block end", []).append(
+                        fk.legs[-1].soc_end_pct - soc_end[-1]
+                    )
             if not name.startswith("ours"):
                 continue
             for k in range(len(b.legs)):
@@ -247,9 +253,88 @@ def evaluate(
     return err
 
 
+def plot_block(
+    path: Path,
+    geoms: dict[str, Any],
+    running_s: dict[str, float],
+    bases: dict[str, RouteBasis],
+    learned: PlanSettings,
+    mean_kwh: dict[str, float],
+) -> None:
+    """One bus's 11-trip January block (seed 404, no chargers): the simulated SoC, the
+    forecast at block start and the one at the 5th departure, a 30 % reserve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = fleet(geoms, "2026-01-22", 404, 1, charger=False, trips=11)
+    truth = res.truth[~res.truth["diverted"]].sort_values("start_time")
+    tel = res.telemetry
+    (block,) = schedule_of(truth, running_s)
+    vid = block.vehicle_id
+    settings = replace(learned, reserve_pct=30.0)
+    start = truth["start_time"].to_numpy()
+    end = truth["end_time"].to_numpy()
+    soc0 = [soc_at(tel, vid, t) for t in start]
+    soc1 = [soc_at(tel, vid, t) for t in end]
+    t_ref = start[0]
+    v = tel[tel["vehicle_id"] == vid]
+    hours = (v["time"].to_numpy() - t_ref) / 3600.0
+    fig, ax = plt.subplots(figsize=(8.0, 4.2), dpi=110)
+    keep = (hours > -0.3) & (hours < (end[-1] - t_ref) / 3600.0 + 0.2)
+    ax.plot(hours[keep], v["soc"].to_numpy()[keep], color="0.35", lw=1.2, label="simulated SoC")
+    first = forecast_block(block, soc0[0], start[0], bases, settings, 0)
+    x = [(leg.arrival_s - t_ref) / 3600.0 for leg in first.legs]
+    ax.fill_between(
+        x,
+        [leg.soc_end_low_pct for leg in first.legs],
+        [leg.soc_end_high_pct for leg in first.legs],
+        color="tab:blue",
+        alpha=0.15,
+        label="90 % band (past trips' spread)",
+    )
+    ax.plot(x, [leg.soc_end_pct for leg in first.legs], "o-", color="tab:blue", ms=4,
+            label="forecast at block start")  # fmt: skip
+    k = 4
+    norm = [bases[r].profile.normative_kwh(bases[r].mass_kg) for r in truth["route_id"]]
+    kwh = [float(e) for e in truth["battery_kwh"]]
+    st, f = _learned(k, True, settings, kwh, soc0, soc1, norm)
+    later = forecast_block(block, soc0[k], start[k], bases, st, k, None, f)
+    ax.plot(
+        [(leg.arrival_s - t_ref) / 3600.0 for leg in later.legs],
+        [leg.soc_end_pct for leg in later.legs],
+        "s--",
+        color="tab:orange",
+        ms=4,
+        label=f"forecast at departure {k + 1} (learned from trips 1-{k})",
+    )
+    ax.axhline(settings.reserve_pct, color="tab:red", ls=":", lw=1.5, label="reserve 30 %")
+    below = first.first_below
+    if below is not None:
+        ax.annotate(
+            f"below reserve at the end of trip {below.index + 1}:\nre-scheduling message",
+            ((below.arrival_s - t_ref) / 3600.0, below.soc_end_pct),
+            xytext=(-150, -40),
+            textcoords="offset points",
+            arrowprops={"arrowstyle": "->", "color": "tab:red"},
+            color="tab:red",
+            fontsize=8,
+        )
+    ax.set_xlabel("hours since the first departure")
+    ax.set_ylabel("state of charge [%]")
+    ax.set_title("Line 401, one bus's block of 11 trips (simulated January day, no charging)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, metadata={"Software": None})
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--buses", type=int, default=3, help="buses per simulated day")
+    ap.add_argument("--plot", type=Path, help="PNG: one 11-trip block, forecasts and SoC")
     args = ap.parse_args()
     console = Console()
     t0 = time.perf_counter()
@@ -322,6 +407,7 @@ def main() -> None:
         "block start, all trip ends",
         "at departure, this trip's end",
         "at departure, block end",
+        "at departure of trips 3-8, block end",
         "at 50 % of trip, this trip's end",
         "at 50 % of trip, block end",
     )
@@ -369,6 +455,9 @@ def main() -> None:
             *(f"{err[name]['_band_coverage'][0]:.0%}" for name in names),
         )
         console.print(out)
+    if args.plot is not None:
+        plot_block(args.plot, geoms, running_s, bases, learned, mean_kwh)
+        console.print(f"plot: {args.plot}")
     console.print(f"whole run {time.perf_counter() - t0:.0f} s")
 
 
