@@ -278,8 +278,25 @@ def profile_map(
 
 @app.command("plan")
 def plan_cmd(
-    schedule: Annotated[Path, typer.Option("--schedule", help="Schedule CSV of the blocks.")],
     routes: RoutesOpt,
+    schedule: Annotated[
+        Path | None, typer.Option("--schedule", help="Schedule CSV of the blocks.")
+    ] = None,
+    gtfs: Annotated[
+        Path | None,
+        typer.Option("--gtfs", help="Or a GTFS feed (.zip) whose trips carry block_id."),
+    ] = None,
+    gtfs_service: Annotated[
+        str | None, typer.Option("--gtfs-service", help="Only trips of this GTFS service_id.")
+    ] = None,
+    gtfs_route: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--gtfs-route",
+            help="GTFS_ROUTE[:DIRECTION]=ROUTE_ID, the routes file's id of a GTFS route "
+            "(repeat per route and direction).",
+        ),
+    ] = None,
     store: StoreOpt = "busenergy.sqlite",
     soc_pct: Annotated[
         float, typer.Option("--soc-pct", help="SoC at the start of the forecast [%].")
@@ -316,11 +333,26 @@ def plan_cmd(
         from busenergy.store import open_store
 
         route_set = load_routes(routes)
-        blocks = _read_schedule(schedule)
+        if schedule is not None and gtfs is None:
+            blocks = _read_schedule(schedule)
+        elif gtfs is not None and schedule is None:
+            from busenergy.planning import blocks_from_gtfs
+
+            mapping: dict[str, str] = {}
+            for item in gtfs_route or []:
+                key, sep, value = item.partition("=")
+                if not sep or not key.strip() or not value.strip():
+                    raise UsageFailure(
+                        f"--gtfs-route {item!r}: expected GTFS_ROUTE[:DIRECTION]=ROUTE_ID"
+                    )
+                mapping[key.strip()] = value.strip()
+            blocks = blocks_from_gtfs(gtfs, mapping, gtfs_service)
+        else:
+            raise UsageFailure("give the blocks as --schedule FILE.csv or --gtfs FEED.zip")
         if block is not None:
             blocks = [b for b in blocks if b.block_id == block]
             if not blocks:
-                raise UsageFailure(f"--block {block}: not in {schedule}")
+                raise UsageFailure(f"--block {block}: not in {schedule or gtfs}")
         _check_output("--out", out_path)
         used = sorted({leg.route_id for b in blocks for leg in b.legs if leg.is_trip})
         cap = capacity_kwh if capacity_kwh is not None else capacity_of(route_set, used)

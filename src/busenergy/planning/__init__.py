@@ -21,6 +21,7 @@ from busenergy.planning.forecast import (
     soc_capacity_kwh,
     trip_spread,
 )
+from busenergy.planning.gtfs import blocks_from_gtfs
 from busenergy.planning.schedule import (
     Block,
     PlannedLeg,
@@ -45,6 +46,7 @@ __all__ = [
     "Spread",
     "alert_change",
     "block_of_vehicle",
+    "blocks_from_gtfs",
     "day_factor",
     "forecast_block",
     "parse_schedule",
