@@ -65,3 +65,21 @@ export function busIcon(label, state, heading, row = 0) {
   const html = `<div class="bus-pin bus-${state} row-${row}"><svg viewBox="0 0 24 24" width="26" height="26" style="transform:rotate(${rot}deg)" aria-hidden="true"><circle cx="12" cy="12" r="10"/><path d="M12 4l5 12-5-3-5 3z"/></svg><span>${label}</span></div>`;
   return L.divIcon({ html, className: "bus-icon", iconSize: [26, 26], iconAnchor: [13, 13] });
 }
+
+// The energy map (GET /api/routes/{id}/energy-map): each segment coloured by its kWh/km,
+// green (lowest of the route) to red (highest), with its figures as a tooltip.
+export function drawEnergyMap(map, fc) {
+  if (map.removed || !fc.features.length) return null;
+  const vals = fc.features.map((f) => f.properties.total_kwh_per_km);
+  const lo = Math.min(...vals);
+  const span = Math.max(...vals) - lo || 1;
+  const colour = (v) => `hsl(${Math.round(120 * (1 - (v - lo) / span))}, 75%, 40%)`;
+  return L.geoJSON(fc, {
+    style: (f) => ({ color: colour(f.properties.total_kwh_per_km), weight: 7, opacity: 0.9 }),
+    onEachFeature: (f, layer) => {
+      const p = f.properties;
+      layer.bindTooltip(`${(p.start_distance_m / 1000).toFixed(1)}-${(p.end_distance_m / 1000).toFixed(1)} km: `
+        + `${p.total_kwh_per_km.toFixed(2)} kWh/km (drive ${p.drive_kwh_per_km.toFixed(2)}, aux ${p.aux_kwh_per_km.toFixed(2)})`);
+    },
+  }).addTo(map);
+}

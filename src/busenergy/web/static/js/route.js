@@ -2,7 +2,7 @@
 // and the route on the map. #/routes lists the routes.
 import { getJSON, LiveStream, setConnection } from "./api.js";
 import { makeChart, line, legend, COLORS } from "./charts.js";
-import { makeMap, drawGeoJSON } from "./map.js";
+import { makeMap, drawGeoJSON, drawEnergyMap } from "./map.js";
 import { h, kwh, km, age, clock, signedPct, fix, dash, isNum } from "./format.js";
 
 export function routesView(main) {
@@ -110,8 +110,15 @@ export function routeView(main, routeId) {
     geoNote.textContent = fc.properties.source === "builtin"
       ? "Route line and stops from the built-in route geometry; start (green) and stop (red) zones from the routes file."
       : "The routes file has only the start (green) and stop (red) zones: the dashed lines are the tracks buses drove on this route during this service run.";
+    try {
+      const em = await getJSON(`/api/routes/${encodeURIComponent(routeId)}/energy-map`);
+      if (!alive) return;
+      if (st.energy) st.energy.remove();
+      st.energy = drawEnergyMap(map, em);
+      if (st.energy) geoNote.textContent += ` Coloured line: reference energy per ${em.features[0].properties.length_m.toFixed(0)} m segment, green ${Math.min(...em.features.map((f) => f.properties.total_kwh_per_km)).toFixed(2)} to red ${Math.max(...em.features.map((f) => f.properties.total_kwh_per_km)).toFixed(2)} kWh/km.`;
+    } catch { /* no profile yet: no energy map */ }
   }
-  const st = { layer: null };
+  const st = { layer: null, energy: null };
   load().catch((e) => head.append(h("p", { class: "notice", role: "alert" }, `Cannot load route ${routeId}: ${e.message}`)));
   loadMap().catch(() => {});
   // a trip of this route that ends changes the errors, the trip count, maybe the profile
