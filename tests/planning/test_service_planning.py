@@ -260,3 +260,20 @@ async def test_monitor_learns_kwh_per_soc_percent_and_the_day_factor(routes, mem
     assert monitor.energy_factor(vid, end1 + 10.0) == pytest.approx(want)
     plan = monitor.plan(vid)
     assert plan is not None and plan.capacity_kwh == pytest.approx(cap)
+
+
+async def test_bus_without_soc_is_not_forecast(routes, memory_store):
+    vid = unique_vehicle()
+    day = day_of(vid)
+    day["soc"] = float("nan")
+    service, monitor = planned_service(routes, memory_store, day, vid, capacity_kwh=1.2)
+    batches = batches_of(day)
+    for b in batches[: len(batches) // 4]:
+        service.submit(b)
+    assert monitor.plan(vid) is None and monitor.alerts == []
+    app = create_app(service, ApiSettings())
+    async with httpx.AsyncClient(
+        transport=httpx.ASGITransport(app=app), base_url="http://test"
+    ) as c:
+        r = await c.get(f"/api/vehicles/{vid}/plan")
+        assert r.status_code == 409 and "no state of charge" in r.json()["detail"]
