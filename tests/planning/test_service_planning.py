@@ -277,3 +277,20 @@ async def test_bus_without_soc_is_not_forecast(routes, memory_store):
     ) as c:
         r = await c.get(f"/api/vehicles/{vid}/plan")
         assert r.status_code == 409 and "no state of charge" in r.json()["detail"]
+
+
+async def test_openapi_lists_the_planning_endpoints(routes, memory_store):
+    """Regression: the endpoints' annotations must resolve, or /openapi.json fails (500)."""
+    app = create_app(FleetService(routes, memory_store), ApiSettings())
+    async with httpx.AsyncClient(
+        transport=httpx.ASGITransport(app=app), base_url="http://test"
+    ) as c:
+        r = await c.get("/openapi.json")
+    assert r.status_code == 200
+    paths = r.json()["paths"]
+    for path in (
+        "/api/vehicles/{vehicle_id}/plan",
+        "/api/alerts",
+        "/api/routes/{route_id}/energy-map",
+    ):
+        assert path in paths, path

@@ -28,9 +28,12 @@ import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
+from fastapi import FastAPI, HTTPException, Query
+from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
 from busenergy.errors import BusEnergyError, InputError, ProfileError
 from busenergy.planning import (
@@ -53,9 +56,6 @@ from busenergy.profiles.profile import RouteProfile
 from busenergy.records import Prediction, ProfileStore, TripSummary, choose_profile
 from busenergy.routes.config import Route, RouteSet
 from busenergy.service.core import FleetService
-
-if TYPE_CHECKING:
-    from fastapi import FastAPI
 
 log = logging.getLogger("busenergy.service.planning")
 
@@ -443,10 +443,6 @@ def start_planning(
 def add_planning_routes(app: FastAPI, service: FleetService) -> None:
     """``GET /api/vehicles/{id}/plan``, ``GET /api/alerts`` and
     ``GET /api/routes/{route_id}/energy-map`` on the service's FastAPI app."""
-    from fastapi import HTTPException, Query
-    from fastapi.responses import Response
-    from starlette.concurrency import run_in_threadpool
-
     from busenergy.errors import UnknownRouteError
     from busenergy.service.stream import dumps
 
