@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import httpx
 import pytest
 
 from tests.web.conftest import Live, Publishers
@@ -13,7 +14,11 @@ pytestmark = pytest.mark.slow
 
 
 def test_route_view_draws_the_energy_map(page: Any, live: Live, publishers: Publishers) -> None:
-    doc = live.get("/api/routes/T-A/energy-map")
+    # the first map of a service run may import the simulator's built-in routes (to find a
+    # line for the route): more than live.get's 5 s on a loaded machine
+    r = httpx.get(f"{live.url}/api/routes/T-A/energy-map", timeout=60.0)
+    r.raise_for_status()
+    doc = r.json()
     per_km = [f["properties"]["total_kwh_per_km"] for f in doc["features"]]
     page.goto(f"{live.url}/#/route/T-A")
     page.wait_for_selector("#geo-note:has-text('kWh/km')", timeout=20_000)
