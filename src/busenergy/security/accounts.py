@@ -168,7 +168,12 @@ def nats_config(
             f"    # {name}\n    {{nkey: {json.dumps(public)}, permissions: {{{perms}}}}}"
         )
 
-    service_pub = [f"{prefix}.predictions.*", f"{prefix}.trips.*", f"{prefix}.deadletter.>"]
+    service_pub = [
+        f"{prefix}.predictions.*",
+        f"{prefix}.trips.*",
+        f"{prefix}.alerts.*",
+        f"{prefix}.deadletter.>",
+    ]
     service_sub = [f"{prefix}.telemetry.*"]
     if jetstream:
         service_pub += ["$JS.API.>", f"{prefix}.>"]
@@ -178,10 +183,11 @@ def nats_config(
         f"publish: {{allow: {_conf_list(service_pub)}}}, "
         f"subscribe: {{allow: {_conf_list(service_sub)}}}, allow_responses: true",
     )
+    display_sub = [f"{prefix}.predictions.*", f"{prefix}.trips.*", f"{prefix}.alerts.*"]
     user(
         DISPLAY_USER,
         'publish: {deny: [">"]}, '
-        f"subscribe: {{allow: {_conf_list([f'{prefix}.predictions.*', f'{prefix}.trips.*'])}}}",
+        f"subscribe: {{allow: {_conf_list(display_sub)}}}",
     )
     for vid in vehicle_ids:
         perms = bus_permissions(vid, prefix)
@@ -255,12 +261,14 @@ def mosquitto_acl(prefix: str = PREFIX) -> str:
             f"topic read {p}/telemetry/+",
             f"topic write {p}/predictions/+",
             f"topic write {p}/trips/+",
+            f"topic write {p}/alerts/+",
             f"topic write {p}/ack/#",
             f"topic write {p}/deadletter/#",
             "",
             f"user {DISPLAY_USER}",
             f"topic read {p}/predictions/+",
             f"topic read {p}/trips/+",
+            f"topic read {p}/alerts/+",
             "",
         ]
     )

@@ -53,7 +53,7 @@ from busenergy.errors import BusEnergyError, InputError
 
 #: Message kinds a sender sends: raw telemetry batches, predictions (a bus running the
 #: engine on board) and trips that ended (idem).
-KINDS: Final[tuple[str, ...]] = ("telemetry", "predictions", "trips")
+KINDS: Final[tuple[str, ...]] = ("telemetry", "predictions", "trips", "alerts")
 
 #: First token of every subject and topic by default (``--subject-prefix`` changes it).
 PREFIX: Final = "busenergy"

@@ -39,6 +39,7 @@ from busenergy.service.transports._common import (
     StatsCollector,
     TransportStats,
     dead_letter_sink,
+    encode_alert,
     encode_predictions,
     encode_trip,
     ingest_message,
@@ -52,6 +53,7 @@ from busenergy.uplink.protocol import PREFIX, Ack, UplinkError, check_prefix, mq
 if TYPE_CHECKING:
     import aiomqtt
 
+    from busenergy.planning.alerts import Alert
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
 
@@ -338,6 +340,12 @@ class MqttTransport:
         """Queue the trip event on ``busenergy/trips/<vehicle_id>`` (QoS 1)."""
         self._outbox.put(
             mqtt_topic("trips", summary.vehicle_id, self.prefix), encode_trip(summary), 1
+        )
+
+    def on_alert(self, alert: Alert) -> None:
+        """Queue a re-scheduling alert (JSON) on ``busenergy/alerts/<vehicle_id>`` (QoS 1)."""
+        self._outbox.put(
+            mqtt_topic("alerts", alert.vehicle_id, self.prefix), encode_alert(alert), 1
         )
 
     async def _publish(self, topic: str, payload: bytes, qos: int) -> None:

@@ -37,6 +37,7 @@ from busenergy.service.transports._common import (
     StatsCollector,
     TransportStats,
     dead_letter_sink,
+    encode_alert,
     encode_predictions,
     encode_trip,
     ingest_message,
@@ -51,6 +52,7 @@ if TYPE_CHECKING:
     from nats.aio.msg import Msg
     from nats.aio.subscription import Subscription
 
+    from busenergy.planning.alerts import Alert
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
 
@@ -293,6 +295,12 @@ class NatsTransport:
         """Queue the trip event on ``busenergy.trips.<vehicle_id>``."""
         self._outbox.put(
             nats_subject("trips", summary.vehicle_id, self.prefix), encode_trip(summary)
+        )
+
+    def on_alert(self, alert: Alert) -> None:
+        """Queue a re-scheduling alert (JSON) on ``busenergy.alerts.<vehicle_id>``."""
+        self._outbox.put(
+            nats_subject("alerts", alert.vehicle_id, self.prefix), encode_alert(alert)
         )
 
     async def _publish(self, subject: str, payload: bytes, qos: int) -> None:
