@@ -180,7 +180,7 @@ async def test_alert_on_the_broker(kind, routes, memory_store):
     transport = transport_for(kind, url)
     await transport.start(service)
     try:
-        async with _alert_subscriber(kind, url, vid, got):
+        async with _alert_subscriber(kind, url, vid, got, transport.prefix):
             for b in batches_of(day)[: len(batches_of(day)) // 4]:
                 service.submit(b)
             for _ in range(200):
@@ -195,8 +195,11 @@ async def test_alert_on_the_broker(kind, routes, memory_store):
 
 
 class _alert_subscriber:  # noqa: N801  (used as a context manager)
-    def __init__(self, kind: str, url: str, vid: str, got: list[dict[str, Any]]) -> None:
+    def __init__(
+        self, kind: str, url: str, vid: str, got: list[dict[str, Any]], prefix: str
+    ) -> None:
         self.kind, self.url, self.vid, self.got = kind, url, vid, got
+        self.prefix = prefix
         self._close: Any = None
 
     async def __aenter__(self) -> None:
@@ -208,7 +211,7 @@ class _alert_subscriber:  # noqa: N801  (used as a context manager)
             async def cb(msg: Any) -> None:
                 self.got.append(json.loads(msg.data))
 
-            await nc.subscribe(f"busenergy.alerts.{self.vid}", cb=cb)
+            await nc.subscribe(f"{self.prefix}.alerts.{self.vid}", cb=cb)
             await nc.flush()
             self._close = nc.close
             return
@@ -216,7 +219,7 @@ class _alert_subscriber:  # noqa: N801  (used as a context manager)
 
         client = mqtt_client(self.url, unique_vehicle("test-alerts"), 5.0)
         await client.__aenter__()
-        await client.subscribe(f"busenergy/alerts/{self.vid}", qos=1)
+        await client.subscribe(f"{self.prefix}/alerts/{self.vid}", qos=1)
 
         async def read() -> None:
             async for m in client.messages:

@@ -457,7 +457,19 @@ def add_planning_routes(app: FastAPI, service: FleetService) -> None:
             )
         return m
 
-    @app.get("/api/vehicles/{vehicle_id}/plan", tags=["planning"])
+    from busenergy.service.schemas import ErrorModel
+
+    def _errors(**codes: str) -> dict[int | str, dict[str, Any]]:
+        return {int(c[1:]): {"model": ErrorModel, "description": d} for c, d in codes.items()}
+
+    @app.get(
+        "/api/vehicles/{vehicle_id}/plan",
+        tags=["planning"],
+        responses=_errors(
+            c404="No schedule, or no block of the schedule names the vehicle.",
+            c409="The vehicle has sent no state of charge yet.",
+        ),
+    )
     async def vehicle_plan(vehicle_id: str) -> Response:
         """SoC predicted at the end of each remaining leg of the bus's block."""
         m = _monitor()
@@ -485,7 +497,14 @@ def add_planning_routes(app: FastAPI, service: FleetService) -> None:
         found = m.alerts if history else m.active_alerts()
         return _json([a.to_dict() for a in found])
 
-    @app.get("/api/routes/{route_id}/energy-map", tags=["planning"])
+    @app.get(
+        "/api/routes/{route_id}/energy-map",
+        tags=["planning"],
+        responses=_errors(
+            c400="A segment length out of range.",
+            c404="Unknown route, or no profile of the route yet.",
+        ),
+    )
     async def route_map(
         route_id: str,
         segment_m: float = Query(DEFAULT_SEGMENT_M, description="Segment length [m]."),
