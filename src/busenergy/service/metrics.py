@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
-from prometheus_client.core import GaugeMetricFamily
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
 #: Content type of the exposition format.
@@ -93,3 +93,51 @@ class ServiceMetrics:
         """One sample's current value (tests, health), 0 when absent."""
         got = self.registry.get_sample_value(name, labels or None)
         return 0.0 if got is None else float(got)
+
+
+class _ClusterCollector(Collector):
+    """A group worker's partitions, vehicles, lag, checkpoint age and counters at scrape time."""
+
+    def __init__(self, worker: Any) -> None:
+        self.worker = worker
+
+    def collect(self) -> Iterator[GaugeMetricFamily | CounterMetricFamily]:
+        h = self.worker.health()
+        gauges = {
+            "owned_partitions": (len(h["partitions"]), "Partitions this worker owns."),
+            "share_partitions": (len(h["share"]), "Partitions of this worker's fair share."),
+            "owned_vehicles": (h["vehicles"], "Vehicles of the owned partitions."),
+            "workers": (len(h["workers"]), "Live workers of the group seen by this one."),
+            "consumer_lag": (h["lag"], "Messages of owned partitions not yet pulled."),
+            "unacked": (h["unacked"], "Messages taken in, not yet covered by a checkpoint."),
+            "checkpoint_age_seconds": (
+                h["checkpoint_age_s"],
+                "Age of the oldest message not yet covered by a checkpoint.",
+            ),
+            "degraded": (1.0 if h["degraded"] else 0.0, "1 while the worker is degraded."),
+        }
+        for name, (value, doc) in gauges.items():
+            yield GaugeMetricFamily(f"busenergy_cluster_{name}", doc, value=float(value))
+        for name in (
+            "messages",
+            "redeliveries",
+            "replay_skipped",
+            "checkpoints",
+            "checkpoint_failures",
+            "restores",
+            "bad_checkpoints",
+            "claims",
+            "releases",
+            "lost",
+            "restarts",
+        ):
+            yield CounterMetricFamily(
+                f"busenergy_cluster_{name}",
+                f"Group worker: {name.replace('_', ' ')}.",
+                value=float(h[name]),
+            )
+
+
+def register_cluster(metrics: ServiceMetrics, worker: Any) -> None:
+    """Export a group worker's state (``busenergy_cluster_*``) in the service's registry."""
+    metrics.registry.register(_ClusterCollector(worker))

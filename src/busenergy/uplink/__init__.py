@@ -26,7 +26,7 @@ from busenergy.uplink.protocol import (
 )
 
 #: URL schemes :func:`open_uplink` takes.
-SCHEMES: tuple[str, ...] = ("http", "https", "nats", "mqtt")
+SCHEMES: tuple[str, ...] = ("http", "https", "nats", "mqtt", "jetstream")
 
 
 def open_uplink(
@@ -40,7 +40,8 @@ def open_uplink(
     ----------
     url : str
         ``http://HOST:PORT`` (the service's HTTP ingest), ``nats://HOST:PORT`` or
-        ``mqtt://HOST:PORT`` (the broker the service takes telemetry from).
+        ``mqtt://HOST:PORT`` (the broker the service takes telemetry from), or
+        ``jetstream://HOST:PORT`` (the stream of a ``serve --group`` worker group).
     ack_timeout_s : float
         Time to wait for each acknowledgement [s].
     max_in_flight : int
@@ -68,6 +69,10 @@ def open_uplink(
         from busenergy.uplink.http import HttpUplink
 
         return HttpUplink(url, ack_timeout_s=ack_timeout_s, max_connections=max_in_flight)
+    if parts.scheme == "jetstream":  # a worker group's stream (busenergy serve --group)
+        from busenergy.service.cluster.uplink import JetStreamUplink
+
+        return JetStreamUplink(url, ack_timeout_s=ack_timeout_s)
     if parts.scheme == "nats":
         from busenergy.uplink.nats import NatsUplink
 

@@ -1,0 +1,802 @@
+"""One worker of a group: leases partitions, consumes them, checkpoints, acks after.
+
+How the group shares the fleet (names in :mod:`busenergy.service.cluster.settings`):
+
+- **partitions.** The NATS server maps each publish on ``busenergy.telemetry.<vehicle>``
+  to ``busenergy.telemetry.<vehicle>.<n>`` (``n``: its stable hash partition of the
+  vehicle id), so one vehicle's messages are in one partition, in stream order.
+- **leases.** Every ``renew_s`` a worker puts its heartbeat ``w.<id>`` in the lease bucket
+  (entries expire after ``lease_s``), reads the live workers, and computes the fair share:
+  partition ``n`` belongs to the ``n mod k``-th of the ``k`` workers by name. It renews its
+  leases ``p.<n>`` with compare-and-set on their revision (a lost lease is dropped at
+  once), releases the partitions that are no longer its share and claims its share's free
+  ones with create-if-absent. So no partition is owned twice: a claim succeeds only on an
+  absent (released or expired) lease.
+- **consuming.** The owner of partition ``n`` reads the ack floor of the partition's
+  previous consumers, deletes them (fencing off a former owner still alive), creates a
+  new durable consumer starting after that floor and pulls from it.
+- **checkpoints and acks.** A vehicle's first message restores its checkpoint (engine
+  snapshot, ingest order, stream sequence covered); messages up to that sequence are
+  acked and skipped. A message is acked only once a checkpoint covers it: after
+  ``checkpoint_every`` of the vehicle's messages, or when its oldest unacked message is
+  ``checkpoint_s`` old, the vehicle is checkpointed (only while its reorder buffer is
+  empty) and then its messages are acked.
+- **store failures.** A trip that cannot be stored leaves its engine untrustworthy: the
+  worker drops the partition's vehicles, waits until the store answers, and starts the
+  partition again from the checkpoints (the trips are then stored; the store's unique
+  (vehicle, departure) key stores none twice, and a trip seen again updates no profile).
+- **drain.** On SIGTERM the worker stops pulling, checkpoints every vehicle, acks, and
+  deletes its leases and heartbeat: the others take over at their next renewal.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from busenergy.errors import BusEnergyError
+from busenergy.service.cluster.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    sequencer_from_state,
+    sequencer_state,
+)
+from busenergy.service.cluster.service import ClusterService, status_to_json
+from busenergy.service.cluster.settings import STREAM, ClusterSettings, vehicle_key
+from busenergy.service.transports._common import TransportStats, ingest_message
+from busenergy.service.transports.nats import check_nats_url
+
+if TYPE_CHECKING:
+    from nats.aio.client import Client
+    from nats.aio.msg import Msg
+    from nats.js.client import JetStreamContext
+    from nats.js.kv import KeyValue
+
+    from busenergy.service.core import FleetService
+
+log = logging.getLogger("busenergy.service.cluster")
+
+
+class _StoreDown(Exception):
+    """A vehicle of the partition met a store failure."""
+
+
+class _Fenced(Exception):
+    """The partition's consumer was deleted: another worker owns it now."""
+
+
+@dataclass
+class WorkerStats:
+    """Counters of one worker since it started (``/metrics``, ``/healthz``).
+
+    Attributes
+    ----------
+    messages : int
+        Messages pulled [1].
+    redeliveries : int
+        Of those, delivered more than once by JetStream [1].
+    replay_skipped : int
+        Messages skipped as covered by a checkpoint already [1].
+    checkpoints : int
+        Checkpoints written [1].
+    checkpoint_bytes : int
+        Bytes of the last checkpoint written [bytes].
+    checkpoint_failures : int
+        Checkpoints that could not be written [1].
+    restores : int
+        Vehicles restored from a checkpoint [1].
+    bad_checkpoints : int
+        Checkpoints that could not be restored (the vehicle started anew) [1].
+    claims, releases, lost : int
+        Partitions claimed, released and lost (lease taken over) [1].
+    restarts : int
+        Partitions restarted from their checkpoints after a store failure [1].
+    """
+
+    messages: int = 0
+    redeliveries: int = 0
+    replay_skipped: int = 0
+    checkpoints: int = 0
+    checkpoint_bytes: int = 0
+    checkpoint_failures: int = 0
+    restores: int = 0
+    bad_checkpoints: int = 0
+    claims: int = 0
+    releases: int = 0
+    lost: int = 0
+    restarts: int = 0
+
+
+class _Owned:
+    """Bookkeeping of one vehicle of an owned partition."""
+
+    __slots__ = ("vehicle_id", "key", "covered", "last_seq", "pending", "oldest", "ckpt_at")
+
+    def __init__(self, vehicle_id: str, now: float) -> None:
+        self.vehicle_id = vehicle_id
+        self.key = vehicle_key(vehicle_id)
+        self.covered = 0  # stream seq the checkpoint covers
+        self.last_seq = 0  # highest stream seq of the vehicle taken in
+        self.pending: list[Msg] = []  # taken in, not yet covered by a checkpoint
+        self.oldest = math.nan  # arrival of the oldest pending message [s]
+        self.ckpt_at = now
+
+
+@dataclass
+class _Partition:
+    n: int
+    rev: int
+    vehicles: dict[str, _Owned] = field(default_factory=dict)
+    task: asyncio.Task[None] | None = None
+    stopping: asyncio.Event = field(default_factory=asyncio.Event)
+    consumer: str = ""
+    generation: int = 0
+    lag: int = 0
+    waiting_store: bool = False
+
+
+class ClusterWorker:
+    """The group side of one ``busenergy serve --nats URL --group NAME`` process.
+
+    Parameters
+    ----------
+    url : str
+        The NATS server (``nats://HOST:PORT``).
+    settings : ClusterSettings
+        Group name, partitions, leases, checkpoints.
+    clock : callable, optional
+        Wall clock [s].
+    """
+
+    transport = "jetstream"
+
+    def __init__(
+        self, url: str, settings: ClusterSettings, clock: Callable[[], float] = time.time
+    ) -> None:
+        self.url = check_nats_url(url)
+        self.settings = settings
+        self.worker_id = settings.worker_id or f"{socket.gethostname()[:20]}-{os.getpid()}"
+        self.worker_id = "".join(c if c.isalnum() or c in "-_" else "-" for c in self.worker_id)
+        self.clock = clock
+        self.stats = WorkerStats()
+        self.tstats = TransportStats()
+        self.service: ClusterService | None = None
+        self.parts: dict[int, _Partition] = {}
+        self.members: list[str] = []
+        self.target: set[int] = set()
+        self.unmapped = 0
+        self._short_since = math.nan
+        self._nc: Client | None = None
+        self._js: JetStreamContext | None = None
+        self._leases: KeyValue | None = None
+        self._ckpts: KeyValue | None = None
+        self._states: KeyValue | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._published: dict[str, float] = {}
+        self._rewatch = asyncio.Event()
+        self._stopping = False
+
+    # ------------------------------------------------------------------ start / stop
+    @property
+    def connected(self) -> bool:
+        """Whether the NATS connection is up."""
+        return self._nc is not None and self._nc.is_connected
+
+    async def start(self, service: FleetService) -> None:
+        """Connect, create the stream and buckets when missing, start leasing.
+
+        Raises
+        ------
+        UplinkError
+            When no NATS server answers at ``url``.
+        """
+        import nats
+
+        from busenergy.uplink.protocol import UplinkError
+
+        if not isinstance(service, ClusterService):
+            raise TypeError("a ClusterWorker needs a ClusterService")
+        self.service = service
+        service.cluster_health = self.health
+
+        async def on_disconnect() -> None:
+            if not self._stopping:
+                self.tstats.disconnects += 1
+                log.warning("cluster: disconnected from %s; reconnecting", self.url)
+
+        async def on_reconnect() -> None:
+            self.tstats.reconnects += 1
+            self._rewatch.set()
+            log.info("cluster: reconnected to %s", self.url)
+
+        async def on_error(exc: Exception) -> None:
+            log.debug("cluster: nats %s: %s", self.url, exc or type(exc).__name__)
+
+        try:
+            self._nc = await nats.connect(
+                self.url,
+                name=f"busenergy-{self.settings.group}-{self.worker_id}",
+                connect_timeout=2.0,
+                reconnect_time_wait=0.5,
+                max_reconnect_attempts=-1,
+                disconnected_cb=on_disconnect,
+                reconnected_cb=on_reconnect,
+                error_cb=on_error,
+            )
+        except (TimeoutError, OSError, nats.errors.Error) as exc:
+            raise UplinkError(
+                f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
+                "check that nats-server runs there with JetStream (-js)"
+            ) from None
+        self._js = self._nc.jetstream(timeout=5.0)
+        await self._ensure()
+        from busenergy.service.metrics import register_cluster
+
+        register_cluster(service.metrics, self)
+        self._tasks = [
+            asyncio.create_task(self._lease_loop(), name="leases"),
+            asyncio.create_task(self._state_loop(), name="states"),
+            asyncio.create_task(self._watch_loop(), name="watch"),
+        ]
+        log.info(
+            "cluster: worker %s of group %s on %s: %d partitions, lease %.1f s, checkpoint "
+            "every %d messages or %.1f s",
+            self.worker_id,
+            self.settings.group,
+            self.url,
+            self.settings.partitions,
+            self.settings.lease_s,
+            self.settings.checkpoint_every,
+            self.settings.checkpoint_s,
+        )
+
+    async def _ensure(self) -> None:
+        from nats.js import api
+        from nats.js.errors import BadRequestError, BucketNotFoundError, NotFoundError
+
+        js = self._js
+        assert js is not None
+        s = self.settings
+        try:
+            await js.stream_info(STREAM)
+        except NotFoundError:
+            try:
+                await js.add_stream(
+                    api.StreamConfig(
+                        name=STREAM,
+                        subjects=[s.stream_subjects],
+                        storage=api.StorageType.FILE,
+                        retention=api.RetentionPolicy.LIMITS,
+                        max_age=s.max_age_s,
+                        duplicate_window=s.duplicate_window_s,
+                    )
+                )
+                log.info("cluster: created stream %s over %s", STREAM, s.stream_subjects)
+            except BadRequestError:  # another worker created it meanwhile
+                await js.stream_info(STREAM)
+
+        async def bucket(name: str, ttl: float | None) -> KeyValue:
+            try:
+                return await js.key_value(name)
+            except (BucketNotFoundError, NotFoundError):
+                try:
+                    return await js.create_key_value(
+                        bucket=name, history=1, ttl=ttl, storage=api.StorageType.FILE
+                    )
+                except BadRequestError:
+                    return await js.key_value(name)
+
+        self._leases = await bucket(s.lease_bucket, s.lease_s)
+        self._ckpts = await bucket(s.checkpoint_bucket, None)
+        self._states = await bucket(s.vehicles_bucket, 86400.0)
+
+    async def stop(self) -> None:
+        """Drain: stop pulling, checkpoint and ack every vehicle, release leases, close."""
+        if self._nc is None:
+            return
+        self._stopping = True
+        lease_task = self._tasks[0] if self._tasks else None
+        if lease_task is not None:
+            lease_task.cancel()
+            await asyncio.gather(lease_task, return_exceptions=True)
+        for n in sorted(self.parts):
+            try:
+                await self._release(n)
+            except Exception as exc:  # the lease expires on its own
+                log.warning("cluster: partition %d not released cleanly: %s", n, exc)
+        try:
+            await self._publish_states()
+            assert self._leases is not None
+            await self._leases.delete(f"w.{self.worker_id}")
+        except Exception as exc:  # best effort: the heartbeat expires on its own
+            log.debug("cluster: heartbeat not deleted: %s", exc)
+        for task in self._tasks[1:]:
+            task.cancel()
+        await asyncio.gather(*self._tasks[1:], return_exceptions=True)
+        nc, self._nc = self._nc, None
+        try:
+            await asyncio.wait_for(nc.flush(), 2.0)
+        except Exception as exc:  # the close goes on
+            log.debug("cluster: final flush failed: %s", exc)
+        await nc.close()
+        log.info(
+            "cluster: worker %s stopped (%s)",
+            self.worker_id,
+            ", ".join(f"{k}={v}" for k, v in self.stats.__dict__.items()),
+        )
+
+    # ------------------------------------------------------------------ leases
+    def _lease_value(self) -> bytes:
+        return json.dumps({"worker": self.worker_id, "at": self.clock()}).encode()
+
+    async def _lease_loop(self) -> None:
+        rounds = 0
+        while True:
+            try:
+                await self._rebalance()
+                if rounds % 10 == 0:
+                    await self._check_mapping()
+                await self._measure_lag()
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # NATS away: keep what we have until leases tell
+                log.warning("cluster: lease round failed: %s", exc or type(exc).__name__)
+            rounds += 1
+            await asyncio.sleep(self.settings.renew_s)
+
+    async def _rebalance(self) -> None:
+        from nats.js.errors import KeyWrongLastSequenceError, NoKeysError
+
+        kv = self._leases
+        assert kv is not None
+        await kv.put(f"w.{self.worker_id}", self._lease_value())
+        try:
+            keys = await kv.keys()
+        except NoKeysError:
+            keys = []
+        members = sorted({k[2:] for k in keys if k.startswith("w.")} | {self.worker_id})
+        if members != self.members:
+            log.info("cluster: workers of group %s: %s", self.settings.group, ", ".join(members))
+        self.members = members
+        me = members.index(self.worker_id)
+        self.target = {n for n in range(self.settings.partitions) if n % len(members) == me}
+        for n, part in list(self.parts.items()):
+            try:
+                part.rev = await kv.update(f"p.{n}", self._lease_value(), last=part.rev)
+            except KeyWrongLastSequenceError:
+                log.warning("cluster: lease of partition %d lost; dropping it", n)
+                self.stats.lost += 1
+                await self._drop(n)
+        for n in sorted(set(self.parts) - self.target):
+            await self._release(n)
+        for n in sorted(self.target - set(self.parts)):
+            try:
+                rev = await kv.create(f"p.{n}", self._lease_value())
+            except KeyWrongLastSequenceError:
+                continue  # held by another worker until it releases or its lease expires
+            self.stats.claims += 1
+            part = _Partition(n, rev)
+            self.parts[n] = part
+            part.task = asyncio.create_task(self._run(part), name=f"partition-{n}")
+            log.info("cluster: claimed partition %d", n)
+        short = len(self.target - set(self.parts)) > 0
+        if short and math.isnan(self._short_since):
+            self._short_since = self.clock()
+        elif not short:
+            self._short_since = math.nan
+
+    async def _drop(self, n: int) -> None:
+        """Forget a partition at once (its lease is someone else's): no acks, no checkpoints."""
+        part = self.parts.pop(n, None)
+        if part is None:
+            return
+        if part.task is not None:
+            part.task.cancel()
+            await asyncio.gather(part.task, return_exceptions=True)
+        self._forget(part)
+
+    def _forget(self, part: _Partition) -> None:
+        service = self.service
+        assert service is not None
+        for vid in part.vehicles:
+            service.drop(vid)
+        part.vehicles.clear()
+
+    async def _release(self, n: int) -> None:
+        """Hand a partition over: stop pulling, checkpoint and ack all, delete the lease."""
+        part = self.parts.get(n)
+        if part is None:
+            return
+        part.stopping.set()
+        if part.task is not None:
+            await asyncio.gather(part.task, return_exceptions=True)
+        if not part.waiting_store:
+            for own in list(part.vehicles.values()):
+                await self._checkpoint(own)
+        nc = self._nc
+        if nc is not None and nc.is_connected:
+            await nc.flush(timeout=2)
+        self.parts.pop(n, None)
+        self._forget(part)
+        assert self._leases is not None
+        try:
+            await self._leases.delete(f"p.{n}", last=part.rev)
+        except Exception as exc:  # taken over meanwhile, or NATS away: it expires
+            log.debug("cluster: lease %d not deleted: %s", n, exc)
+        self.stats.releases += 1
+        log.info("cluster: released partition %d", n)
+
+    async def _check_mapping(self) -> None:
+        js = self._js
+        assert js is not None
+        info = await js.stream_info(STREAM, subjects_filter=f"{self.settings.prefix}.telemetry.*")
+        self.unmapped = sum((info.state.subjects or {}).values())
+        if self.unmapped:
+            log.error(
+                "cluster: %d messages in stream %s have no partition token: the NATS server "
+                "lacks the mapping of busenergy serve --group (see the README, scale-out)",
+                self.unmapped,
+                STREAM,
+            )
+
+    async def _measure_lag(self) -> None:
+        js = self._js
+        assert js is not None
+        for part in list(self.parts.values()):
+            if part.consumer:
+                try:
+                    info = await js.consumer_info(STREAM, part.consumer)
+                except Exception:  # recreated meanwhile
+                    continue
+                part.lag = int(info.num_pending or 0)
+
+    # ------------------------------------------------------------------ a partition
+    async def _run(self, part: _Partition) -> None:
+        import nats
+
+        while not part.stopping.is_set():
+            try:
+                psub = await self._open(part)
+                await self._consume(part, psub)
+            except asyncio.CancelledError:
+                raise
+            except _StoreDown:
+                self.stats.restarts += 1
+                self._forget(part)
+                part.waiting_store = True
+                await self._wait_store(part)
+                part.waiting_store = False
+            except _Fenced:
+                log.warning("cluster: partition %d was taken over (consumer deleted)", part.n)
+                self._forget(part)
+                return
+            except (nats.errors.Error, OSError, TimeoutError) as exc:
+                log.warning("cluster: partition %d: %s; starting it again", part.n, exc)
+                self._forget(part)
+                await asyncio.sleep(0.5)
+
+    async def _open(self, part: _Partition) -> Any:
+        from nats.js import api
+
+        js = self._js
+        assert js is not None
+        prefix = self.settings.consumer_prefix(part.n)
+        old: list[Any] = []
+        offset = 0
+        while True:
+            page = await js.consumers_info(STREAM, offset=offset)
+            old.extend(c for c in page if c.name.startswith(prefix))
+            if len(page) < 256:
+                break
+            offset += len(page)
+        floor = max((int(c.ack_floor.stream_seq or 0) for c in old if c.ack_floor), default=0)
+        for c in old:
+            await js.delete_consumer(STREAM, c.name)
+        part.generation += 1
+        name = f"{prefix}{part.rev}-{part.generation}"
+        config = api.ConsumerConfig(
+            durable_name=name,
+            deliver_policy=(
+                api.DeliverPolicy.BY_START_SEQUENCE if floor else api.DeliverPolicy.ALL
+            ),
+            opt_start_seq=floor + 1 if floor else None,
+            ack_policy=api.AckPolicy.EXPLICIT,
+            ack_wait=self.settings.ack_wait_s,
+            max_deliver=-1,
+            max_ack_pending=-1,
+            filter_subject=self.settings.partition_subject(part.n),
+        )
+        await js.add_consumer(STREAM, config)
+        part.consumer = name
+        log.info("cluster: partition %d: consumer %s from stream seq %d", part.n, name, floor + 1)
+        return await js.pull_subscribe_bind(durable=name, stream=STREAM)
+
+    async def _consume(self, part: _Partition, psub: Any) -> None:
+        import nats
+        from nats.js.errors import NotFoundError
+
+        service = self.service
+        assert service is not None
+        while not part.stopping.is_set():
+            try:
+                msgs = await psub.fetch(self.settings.fetch_batch, timeout=1.0)
+            except nats.errors.TimeoutError:
+                msgs = []
+            except NotFoundError:
+                raise _Fenced() from None
+            except nats.js.errors.APIError as exc:
+                if exc.code == 404 or "consumer" in str(exc.description or "").lower():
+                    raise _Fenced() from None
+                raise
+            for msg in msgs:
+                await self._handle(part, msg)
+                if service.broken and not service.broken.isdisjoint(part.vehicles):
+                    raise _StoreDown()
+            if service.broken and not service.broken.isdisjoint(part.vehicles):
+                raise _StoreDown()
+            await self._checkpoint_due(part)
+
+    async def _handle(self, part: _Partition, msg: Msg) -> None:
+        service = self.service
+        assert service is not None
+        md = msg.metadata
+        seq = int(md.sequence.stream)
+        self.stats.messages += 1
+        if md.num_delivered and md.num_delivered > 1:
+            self.stats.redeliveries += 1
+        tokens = msg.subject.split(".")
+        vid = tokens[-2] if len(tokens) >= 4 else ""
+        own = part.vehicles.get(vid)
+        if own is None:
+            own = await self._adopt(part, vid)
+        if seq <= own.covered:
+            self.stats.replay_skipped += 1
+            await msg.ack()
+            return
+        if seq <= own.last_seq:  # redelivered, taken in already: acked with the checkpoint
+            own.pending.append(msg)
+            return
+        own.last_seq = seq
+        ingest_message(service, "jetstream", msg.data, self.tstats, vid or None)
+        if not own.pending:
+            own.oldest = self.clock()
+        own.pending.append(msg)
+        if len(own.pending) >= self.settings.checkpoint_every:
+            await self._checkpoint(own)
+
+    async def _adopt(self, part: _Partition, vid: str) -> _Owned:
+        from nats.js.errors import KeyDeletedError, KeyNotFoundError
+
+        from busenergy.engine.snapshot import restore_engine
+
+        service = self.service
+        kv = self._ckpts
+        assert service is not None and kv is not None
+        own = _Owned(vid, self.clock())
+        part.vehicles[vid] = own
+        service.drop(vid)
+        if not vid:
+            return own
+        try:
+            entry = await kv.get(own.key)
+        except (KeyNotFoundError, KeyDeletedError):
+            return own
+        if not entry.value:
+            return own
+        try:
+            ck = Checkpoint.decode(entry.value)
+            fleet = service.fleet
+            engine = restore_engine(
+                ck.snapshot,
+                fleet.routes,
+                fleet.profiles,
+                fleet.learner,
+                fleet.settings,
+                ck.has_drivetrain,
+                fleet.on_record,
+            )
+            seqr = sequencer_from_state(ck.sequencer, service.settings.order)
+        except (BusEnergyError, CheckpointError, KeyError, ValueError) as exc:
+            self.stats.bad_checkpoints += 1
+            own.covered = own.last_seq = 0
+            log.error("cluster: vehicle %s: checkpoint not restored (%s); starting anew", vid, exc)
+            return own
+        service.adopt(engine, seqr, ck.last_seen)
+        own.covered = own.last_seq = ck.seq
+        self.stats.restores += 1
+        log.info("cluster: vehicle %s restored at stream seq %d", vid, ck.seq)
+        return own
+
+    async def _checkpoint(self, own: _Owned) -> bool:
+        """Checkpoint one vehicle and ack what it covers (False: not now)."""
+        from busenergy.engine.snapshot import snapshot_engine
+
+        service = self.service
+        kv = self._ckpts
+        assert service is not None and kv is not None
+        if not own.pending:
+            return True
+        veh = service.owned(own.vehicle_id)
+        if veh is not None and veh.sequencer.held:
+            return False
+        if own.vehicle_id in service.broken:
+            return False
+        covered = own.last_seq
+        msgs = own.pending
+        if veh is not None:
+            eng = veh.engine
+            data = Checkpoint(
+                vehicle_id=own.vehicle_id,
+                seq=covered,
+                has_drivetrain=eng.has_drivetrain,
+                last_seen=veh.last_seen,
+                sequencer=sequencer_state(veh.sequencer),
+                snapshot=snapshot_engine(eng, embed_profile=True),
+            ).encode()
+            try:
+                await kv.put(own.key, data)
+            except Exception as exc:  # NATS away or value too large: acked later
+                self.stats.checkpoint_failures += 1
+                log.warning("cluster: vehicle %s: checkpoint not written: %s", own.vehicle_id, exc)
+                return False
+            self.stats.checkpoints += 1
+            self.stats.checkpoint_bytes = len(data)
+        own.pending = []
+        own.covered = covered
+        own.oldest = math.nan
+        own.ckpt_at = self.clock()
+        for m in msgs:
+            try:
+                await m.ack()
+            except Exception as exc:  # redelivered later and skipped
+                log.debug("cluster: ack failed: %s", exc)
+        return True
+
+    async def _checkpoint_due(self, part: _Partition) -> None:
+        now = self.clock()
+        for own in list(part.vehicles.values()):
+            if own.pending and now - own.oldest >= self.settings.checkpoint_s:
+                await self._checkpoint(own)
+
+    async def _wait_store(self, part: _Partition) -> None:
+        service = self.service
+        assert service is not None
+        delay = 0.5
+        log.warning("cluster: partition %d waits for the store to answer", part.n)
+        while not part.stopping.is_set():
+            if await asyncio.to_thread(_store_answers, service.store):
+                log.info("cluster: store answers again; partition %d goes on", part.n)
+                return
+            await asyncio.sleep(delay)
+            delay = min(5.0, delay * 1.5)
+
+    # ------------------------------------------------------------------ vehicle states
+    async def _publish_states(self) -> None:
+        service = self.service
+        kv = self._states
+        if service is None or kv is None:
+            return
+        for status in service.local_statuses():
+            if self._published.get(status.vehicle_id) == status.last_seen:
+                continue
+            obj = status_to_json(status, self.worker_id)
+            await kv.put(vehicle_key(status.vehicle_id), json.dumps(obj).encode())
+            self._published[status.vehicle_id] = status.last_seen
+
+    async def _state_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.state_period_s)
+            try:
+                await self._publish_states()
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # NATS away: the next round publishes
+                log.debug("cluster: states not published: %s", exc)
+
+    async def _watch_loop(self) -> None:
+        import nats
+
+        service = self.service
+        assert service is not None
+        while True:
+            try:
+                kv = self._states
+                assert kv is not None
+                watcher = await kv.watchall()
+                self._rewatch.clear()
+                while not self._rewatch.is_set():
+                    try:
+                        entry = await watcher.updates(timeout=2.0)
+                    except nats.errors.TimeoutError:
+                        continue
+                    if entry is None:
+                        continue
+                    if entry.operation in ("DEL", "PURGE") or not entry.value:
+                        continue
+                    try:
+                        obj = json.loads(entry.value)
+                        service.remote_update(str(obj["vehicle_id"]), obj)
+                    except (ValueError, KeyError, TypeError) as exc:
+                        log.warning("cluster: bad vehicle state %s: %s", entry.key, exc)
+                try:
+                    await watcher.stop()
+                except Exception as exc:  # the old subscription is gone with the server
+                    log.debug("cluster: watcher stop: %s", exc)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # NATS away: watch again
+                log.debug("cluster: vehicle watch: %s", exc)
+                await asyncio.sleep(1.0)
+
+    # ------------------------------------------------------------------ health
+    def health(self) -> dict[str, Any]:
+        """The worker's part of ``/healthz``; ``degraded`` with its reasons."""
+        now = self.clock()
+        reasons = []
+        if not self.connected:
+            reasons.append("not connected to NATS")
+        missing = sorted(self.target - set(self.parts))
+        if (
+            missing
+            and not math.isnan(self._short_since)
+            and now - self._short_since > 2 * self.settings.lease_s
+        ):
+            reasons.append(f"does not own partitions {missing} of its share")
+        waiting = sorted(p.n for p in self.parts.values() if p.waiting_store)
+        if waiting:
+            reasons.append(f"partitions {waiting} wait for the store")
+        if self.unmapped:
+            reasons.append("stream has messages without a partition token (server mapping)")
+        return {
+            "group": self.settings.group,
+            "worker": self.worker_id,
+            "workers": list(self.members),
+            "partitions": sorted(self.parts),
+            "share": sorted(self.target),
+            "vehicles": sum(len(p.vehicles) for p in self.parts.values()),
+            "lag": sum(p.lag for p in self.parts.values()),
+            "unacked": self.unacked(),
+            "checkpoint_age_s": self.checkpoint_age_s(),
+            "degraded": bool(reasons),
+            "reasons": reasons,
+            **self.stats.__dict__,
+        }
+
+    def unacked(self) -> int:
+        """Messages taken in and not yet covered by a checkpoint [1]."""
+        return sum(len(o.pending) for p in self.parts.values() for o in p.vehicles.values())
+
+    def checkpoint_age_s(self) -> float:
+        """Age of the oldest message not yet covered by a checkpoint (0: none) [s]."""
+        now = self.clock()
+        ages = [
+            now - o.oldest
+            for p in self.parts.values()
+            for o in p.vehicles.values()
+            if o.pending and not math.isnan(o.oldest)
+        ]
+        return max(ages, default=0.0)
+
+
+
+def _store_answers(store: Any) -> bool:
+    """Whether the store answers a trivial query now."""
+    import sqlalchemy as sa
+
+    engine = getattr(store, "engine", None)
+    if engine is None:
+        return True
+    try:
+        with engine.connect() as conn:
+            conn.execute(sa.text("SELECT 1"))
+    except Exception:  # any failure: not yet
+        return False
+    return True
