@@ -40,6 +40,55 @@ def serve_cmd(
             "--nats", envvar="BUSENERGY_NATS", help="Also take telemetry from this NATS URL."
         ),
     ] = None,
+    group: Annotated[
+        str | None,
+        typer.Option(
+            "--group",
+            envvar="BUSENERGY_GROUP",
+            help="Be one worker of this group: share the fleet over the JetStream stream of "
+            "--nats (needs a postgresql:// store).",
+        ),
+    ] = None,
+    partitions: Annotated[
+        int,
+        typer.Option(
+            "--partitions",
+            envvar="BUSENERGY_PARTITIONS",
+            help="Partitions of the group (equal to the NATS server's mapping).",
+        ),
+    ] = 16,
+    lease: Annotated[
+        float,
+        typer.Option(
+            "--lease",
+            envvar="BUSENERGY_LEASE",
+            help="Seconds a partition lease lives unrenewed (takeover time of a dead worker).",
+        ),
+    ] = 6.0,
+    checkpoint_every: Annotated[
+        int,
+        typer.Option(
+            "--checkpoint-every",
+            envvar="BUSENERGY_CHECKPOINT_EVERY",
+            help="Checkpoint a vehicle after this many of its messages.",
+        ),
+    ] = 30,
+    checkpoint_interval: Annotated[
+        float,
+        typer.Option(
+            "--checkpoint-interval",
+            envvar="BUSENERGY_CHECKPOINT_INTERVAL",
+            help="... or when its oldest unacknowledged message is this many seconds old.",
+        ),
+    ] = 5.0,
+    worker_id: Annotated[
+        str,
+        typer.Option(
+            "--worker-id",
+            envvar="BUSENERGY_WORKER_ID",
+            help="This worker's name in the group (default: host name and process id).",
+        ),
+    ] = "",
     mqtt: Annotated[
         str | None,
         typer.Option(
@@ -134,6 +183,20 @@ def serve_cmd(
 
         host, port = parse_listen(listen)
         try:
+            cluster = None
+            if group is not None:
+                from busenergy.service.cluster.settings import ClusterSettings
+
+                cluster = ClusterSettings(
+                    group=group,
+                    partitions=partitions,
+                    worker_id=worker_id,
+                    lease_s=lease,
+                    renew_s=lease / 4.0,
+                    checkpoint_every=checkpoint_every,
+                    checkpoint_s=checkpoint_interval,
+                    ack_wait_s=max(60.0, 4.0 * checkpoint_interval),
+                )
             config = ServeConfig(
                 routes=routes,
                 store=store,
@@ -154,6 +217,7 @@ def serve_cmd(
                 api=ApiSettings(max_body_bytes=max_body_bytes, keepalive_s=keepalive),
                 log_level=log_level.lower(),
                 access_log=access_log,
+                cluster=cluster,
             )
         except ValueError as exc:  # a settings dataclass's range check
             raise UsageFailure(str(exc)) from None

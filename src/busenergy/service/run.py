@@ -35,6 +35,7 @@ from typing import Any, Protocol
 from busenergy.engine import EngineSettings
 from busenergy.errors import InputError
 from busenergy.service.api import ApiSettings
+from busenergy.service.cluster.settings import ClusterSettings
 from busenergy.service.core import FleetService, ServiceSettings
 
 log = logging.getLogger("busenergy.serve")
@@ -90,6 +91,9 @@ class ServeConfig:
         ``debug``, ``info``, ``warning`` or ``error``.
     access_log : bool
         Log every HTTP request (uvicorn's access log).
+    cluster : ClusterSettings or None
+        ``--group``: this process is one worker of a group sharing the fleet over the
+        JetStream stream of ``nats_url`` (:mod:`busenergy.service.cluster`); None: alone.
     """
 
     routes: Path
@@ -105,8 +109,17 @@ class ServeConfig:
     shutdown_timeout_s: float = 5.0
     log_level: str = "info"
     access_log: bool = False
+    cluster: ClusterSettings | None = None
 
     def __post_init__(self) -> None:
+        if self.cluster is not None:
+            if self.nats_url is None:
+                raise InputError("--group needs --nats URL (the group's JetStream server)")
+            if not self.store.startswith("postgresql"):
+                raise InputError(
+                    f"--group needs a shared PostgreSQL store (--store postgresql://...), "
+                    f"not {self.store!r}: every worker stores trips and profiles there"
+                )
         if not self.store:
             raise InputError("--store is empty; give a SQLite file or a postgresql:// URL")
         if not 0 <= self.port <= 65535:
@@ -157,7 +170,12 @@ def _make_transports(config: ServeConfig) -> list[tuple[str, Transport]]:
     """The broker transports the config names, not started yet (each module is imported,
     with its client library, only when named; its constructor checks the URL)."""
     out: list[tuple[str, Transport]] = []
-    if config.nats_url is not None:
+    if config.cluster is not None and config.nats_url is not None:
+        from busenergy.service.cluster.worker import ClusterWorker
+
+        label = f"JetStream {config.nats_url} (group {config.cluster.group})"
+        out.append((label, ClusterWorker(config.nats_url, config.cluster)))
+    elif config.nats_url is not None:
         from busenergy.service.transports import nats as nats_transport
 
         out.append((f"NATS {config.nats_url}", nats_transport.TRANSPORT(config.nats_url)))
@@ -309,7 +327,12 @@ async def run_service(
     installed: list[signal.Signals] = []
     started: list[tuple[str, Transport]] = []
     try:
-        service = FleetService(routes, store, config.engine, config.service)
+        if config.cluster is not None:
+            from busenergy.service.cluster.service import ClusterService
+
+            service: FleetService = ClusterService(routes, store, config.engine, config.service)
+        else:
+            service = FleetService(routes, store, config.engine, config.service)
         app = create_app(service, config.api)
         sock = _bind(config.host, config.port)
         url = _url(config.host, sock.getsockname()[1])
@@ -366,6 +389,10 @@ async def run_service(
         waiter.cancel()
         ticker.cancel()
         t0 = time.perf_counter()
+        if config.cluster is not None:
+            # a group worker drains first: checkpoints, acks, leases released; its running
+            # trips go on at their next owner (service.stop ends none of them)
+            await _stop_transports(started)
         # the service first: the trips it stores at shutdown still go out on the brokers;
         # telemetry arriving meanwhile is answered "unavailable" (the sender sends it again)
         ended = service.stop()

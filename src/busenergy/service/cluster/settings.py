@@ -97,9 +97,7 @@ class ClusterSettings:
                 f"--group {self.group!r}: use 1-32 letters, digits, '-' or '_', e.g. --group g1"
             )
         if self.worker_id and not _NAME.match(self.worker_id):
-            raise InputError(
-                f"worker id {self.worker_id!r}: use 1-32 letters, digits, '-' or '_'"
-            )
+            raise InputError(f"worker id {self.worker_id!r}: use 1-32 letters, digits, '-' or '_'")
         if not 1 <= self.partitions <= 1024:
             raise InputError(f"--partitions must be 1..1024, got {self.partitions}")
         if not 0.0 < self.renew_s < self.lease_s:

@@ -136,7 +136,7 @@ class JetStreamUplink:
                 f"no JetStream stream takes {subject} at {self.url}; start a worker with "
                 "busenergy serve --nats ... --group NAME (it creates the stream)"
             ) from None
-        except (TimeoutError, errors.TimeoutError, asyncio.TimeoutError):
+        except (TimeoutError, errors.TimeoutError):
             raise UplinkError(
                 f"no ack from the stream on {subject} within {self.ack_timeout_s:g} s"
             ) from None

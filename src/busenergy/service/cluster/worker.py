@@ -714,7 +714,7 @@ class ClusterWorker:
                 self._rewatch.clear()
                 while not self._rewatch.is_set():
                     try:
-                        entry = await watcher.updates(timeout=2.0)
+                        entry = await watcher.updates(timeout=2.0)  # type: ignore[no-untyped-call]
                     except nats.errors.TimeoutError:
                         continue
                     if entry is None:
@@ -727,7 +727,7 @@ class ClusterWorker:
                     except (ValueError, KeyError, TypeError) as exc:
                         log.warning("cluster: bad vehicle state %s: %s", entry.key, exc)
                 try:
-                    await watcher.stop()
+                    await watcher.stop()  # type: ignore[no-untyped-call]
                 except Exception as exc:  # the old subscription is gone with the server
                     log.debug("cluster: watcher stop: %s", exc)
             except asyncio.CancelledError:
@@ -784,7 +784,6 @@ class ClusterWorker:
             if o.pending and not math.isnan(o.oldest)
         ]
         return max(ages, default=0.0)
-
 
 
 def _store_answers(store: Any) -> bool:
