@@ -81,6 +81,15 @@ def serve_cmd(
             help="... or when its oldest unacknowledged message is this many seconds old.",
         ),
     ] = 5.0,
+    ack_wait: Annotated[
+        float | None,
+        typer.Option(
+            "--ack-wait",
+            envvar="BUSENERGY_ACK_WAIT",
+            help="Seconds JetStream waits for an ack before redelivering (default: "
+            "max(60, 4 x checkpoint interval)).",
+        ),
+    ] = None,
     worker_id: Annotated[
         str,
         typer.Option(
@@ -195,7 +204,9 @@ def serve_cmd(
                     renew_s=lease / 4.0,
                     checkpoint_every=checkpoint_every,
                     checkpoint_s=checkpoint_interval,
-                    ack_wait_s=max(60.0, 4.0 * checkpoint_interval),
+                    ack_wait_s=(
+                        ack_wait if ack_wait is not None else max(60.0, 4.0 * checkpoint_interval)
+                    ),
                 )
             config = ServeConfig(
                 routes=routes,
