@@ -8,7 +8,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO   := out/demo
 
-.PHONY: install test lint self-contained wheel demo bench bench-live live clean
+.PHONY: install test lint self-contained wheel demo bench bench-live bench-scale live clean
 
 # the hot path is compiled with mypyc (setup.py): rebuild when one of its sources changes
 HOT_PATH := src/busenergy/telemetry/cleaning.py src/busenergy/routes/detector.py \
@@ -61,6 +61,11 @@ demo: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_engine.py
+
+# a worker group (serve --group) under load: 1 and 2 workers, takeover, a 10,000-bus model
+bench-scale: install
+	bash scripts/services.sh
+	$(BIN)/python benchmarks/bench_scale.py --buses 100
 
 # the live service under load: a simulated fleet published at 10 Hz per bus, per transport
 bench-live: install

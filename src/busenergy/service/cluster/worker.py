@@ -38,6 +38,7 @@ import math
 import os
 import socket
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -67,6 +68,11 @@ log = logging.getLogger("busenergy.service.cluster")
 
 class _StoreDown(Exception):
     """A vehicle of the partition met a store failure."""
+
+
+class _Reopen(Exception):
+    """Deliveries were lost in flight (a gap in the consumer sequence) or the lease went
+    stale while processing: start the partition again from its checkpoints."""
 
 
 class _Fenced(Exception):
@@ -141,6 +147,8 @@ class _Partition:
     generation: int = 0
     lag: int = 0
     waiting_store: bool = False
+    renewed_at: float = 0.0
+    delivered: int = 0
 
 
 class ClusterWorker:
@@ -183,6 +191,8 @@ class ClusterWorker:
         self._published: dict[str, float] = {}
         self._rewatch = asyncio.Event()
         self._stopping = False
+        # (wall time, seconds from the stream's timestamp to processing) of recent messages
+        self._latency: deque[tuple[float, float]] = deque(maxlen=100_000)
 
     # ------------------------------------------------------------------ start / stop
     @property
@@ -371,6 +381,7 @@ class ClusterWorker:
         for n, part in list(self.parts.items()):
             try:
                 part.rev = await kv.update(f"p.{n}", self._lease_value(), last=part.rev)
+                part.renewed_at = self.clock()
             except KeyWrongLastSequenceError:
                 log.warning("cluster: lease of partition %d lost; dropping it", n)
                 self.stats.lost += 1
@@ -383,7 +394,7 @@ class ClusterWorker:
             except KeyWrongLastSequenceError:
                 continue  # held by another worker until it releases or its lease expires
             self.stats.claims += 1
-            part = _Partition(n, rev)
+            part = _Partition(n, rev, renewed_at=self.clock())
             self.parts[n] = part
             part.task = asyncio.create_task(self._run(part), name=f"partition-{n}")
             log.info("cluster: claimed partition %d", n)
@@ -478,7 +489,7 @@ class ClusterWorker:
                 log.warning("cluster: partition %d was taken over (consumer deleted)", part.n)
                 self._forget(part)
                 return
-            except (nats.errors.Error, OSError, TimeoutError) as exc:
+            except (_Reopen, nats.errors.Error, OSError, TimeoutError) as exc:
                 log.warning("cluster: partition %d: %s; starting it again", part.n, exc)
                 self._forget(part)
                 await asyncio.sleep(0.5)
@@ -516,6 +527,7 @@ class ClusterWorker:
         )
         await js.add_consumer(STREAM, config)
         part.consumer = name
+        part.delivered = 0
         log.info("cluster: partition %d: consumer %s from stream seq %d", part.n, name, floor + 1)
         return await js.pull_subscribe_bind(durable=name, stream=STREAM)
 
@@ -526,6 +538,9 @@ class ClusterWorker:
         service = self.service
         assert service is not None
         while not part.stopping.is_set():
+            if not self._valid(part):  # e.g. after a stall: wait for the lease round
+                await asyncio.sleep(self.settings.renew_s / 2)
+                continue
             try:
                 msgs = await psub.fetch(self.settings.fetch_batch, timeout=1.0)
             except nats.errors.TimeoutError:
@@ -537,6 +552,12 @@ class ClusterWorker:
                     raise _Fenced() from None
                 raise
             for msg in msgs:
+                dseq = int(msg.metadata.sequence.consumer)
+                if part.delivered and dseq > part.delivered + 1:
+                    raise _Reopen(f"deliveries {part.delivered + 1}..{dseq - 1} lost in flight")
+                part.delivered = dseq
+                if not self._valid(part):
+                    raise _Reopen("lease not renewed in time while processing")
                 await self._handle(part, msg)
                 if service.broken and not service.broken.isdisjoint(part.vehicles):
                     raise _StoreDown()
@@ -566,6 +587,8 @@ class ClusterWorker:
             return
         own.last_seq = seq
         ingest_message(service, "jetstream", msg.data, self.tstats, vid or None)
+        now = self.clock()
+        self._latency.append((now, now - md.timestamp.timestamp()))
         if not own.pending:
             own.oldest = self.clock()
         own.pending.append(msg)
@@ -736,6 +759,10 @@ class ClusterWorker:
                 log.debug("cluster: vehicle watch: %s", exc)
                 await asyncio.sleep(1.0)
 
+    def _valid(self, part: _Partition) -> bool:
+        """Whether the partition's lease was renewed within its time to live."""
+        return self.clock() - part.renewed_at < self.settings.lease_s
+
     # ------------------------------------------------------------------ health
     def health(self) -> dict[str, Any]:
         """The worker's part of ``/healthz``; ``degraded`` with its reasons."""
@@ -743,7 +770,7 @@ class ClusterWorker:
         reasons = []
         if not self.connected:
             reasons.append("not connected to NATS")
-        missing = sorted(self.target - set(self.parts))
+        missing = sorted(self.target - {n for n, p in self.parts.items() if self._valid(p)})
         if (
             missing
             and not math.isnan(self._short_since)
@@ -759,16 +786,29 @@ class ClusterWorker:
             "group": self.settings.group,
             "worker": self.worker_id,
             "workers": list(self.members),
-            "partitions": sorted(self.parts),
+            "partitions": sorted(n for n, p in self.parts.items() if self._valid(p)),
             "share": sorted(self.target),
             "vehicles": sum(len(p.vehicles) for p in self.parts.values()),
             "lag": sum(p.lag for p in self.parts.values()),
             "unacked": self.unacked(),
             "checkpoint_age_s": self.checkpoint_age_s(),
+            "latency_ms": self.latency_ms(),
             "degraded": bool(reasons),
             "reasons": reasons,
             **self.stats.__dict__,
         }
+
+    def latency_ms(self, window_s: float = 10.0) -> dict[str, float]:
+        """Stream-to-processing latency of the messages of the last ``window_s``: p50,
+        p99 [ms] and their number ``n``."""
+        import numpy as np
+
+        since = self.clock() - window_s
+        values = [lat for t, lat in self._latency if t >= since]
+        if not values:
+            return {"p50": math.nan, "p99": math.nan, "n": 0}
+        p50, p99 = np.percentile(np.asarray(values) * 1000.0, [50.0, 99.0])
+        return {"p50": float(p50), "p99": float(p99), "n": len(values)}
 
     def unacked(self) -> int:
         """Messages taken in and not yet covered by a checkpoint [1]."""
