@@ -109,14 +109,29 @@ def nats_server(folder: Path) -> Iterator[tuple[str, psutil.Process]]:
         proc.wait(10)
 
 
-def make_fleet(work: Path, db_url: str, n_buses: int, seconds: float) -> tuple[Path, dict]:
+def simulate(work: Path) -> Path:
     sim = work / "sim"
-    be = str(BIN / "busenergy")
     subprocess.run(
-        [be, "simulate", "--out", str(sim), "--route", "401", "--buses", "4", "--days", "1"],
+        [
+            str(BIN / "busenergy"),
+            "simulate",
+            "--out",
+            str(sim),
+            "--route",
+            "401",
+            "--buses",
+            "4",
+            "--days",
+            "1",
+        ],
         check=True,
         stdout=subprocess.DEVNULL,
     )
+    return sim
+
+
+def make_fleet(sim: Path, db_url: str, n_buses: int, seconds: float) -> tuple[Path, dict]:
+    be = str(BIN / "busenergy")
     for route in ("401-A", "401-B"):
         subprocess.run(
             [
@@ -227,6 +242,10 @@ def run(
         samples = sum(
             len(bs[i].samples) for bs in batches.values() for i in range(min(warm_n, len(bs)))
         )
+        from busenergy.service.cluster.settings import ClusterSettings
+        from busenergy.service.cluster.worker import prepare_group
+
+        asyncio.run(prepare_group(nats_url, ClusterSettings(group="b", partitions=PARTITIONS)))
         dt_pub = asyncio.run(publish(nats_url, items))
         out["publish_msgs_per_s"] = len(items) / dt_pub
         wargs = [
@@ -378,10 +397,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         work = Path(tmp)
         results = {}
+        sim = simulate(work)
         for n in [int(x) for x in args.workers.split(",")]:
             with database(args.pg) as db_url:
                 routes, batches = make_fleet(
-                    work / f"fleet{n}", db_url, args.buses, args.seconds + args.live_s + 2
+                    sim, db_url, args.buses, args.seconds + args.live_s + 2
                 )
                 batches = {
                     vid: [replace(b, seq=i) for i, b in enumerate(bs)]

@@ -839,3 +839,18 @@ def _store_answers(store: Any) -> bool:
     except Exception:  # any failure: not yet
         return False
     return True
+
+
+async def prepare_group(url: str, settings: ClusterSettings) -> None:
+    """Create the group's stream and buckets when missing (what a worker's start does),
+    e.g. to take telemetry into the stream before any worker runs."""
+    worker = ClusterWorker(url, settings)
+    import nats
+
+    worker._nc = await nats.connect(worker.url, connect_timeout=2.0)
+    try:
+        worker._js = worker._nc.jetstream(timeout=5.0)
+        await worker._ensure()
+    finally:
+        await worker._nc.close()
+        worker._nc = None
