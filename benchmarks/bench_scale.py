@@ -297,16 +297,15 @@ def run(
                 out[f"w{k}_cpu_ms_per_sample"] = 1000.0 * c / max(1, n)
             out["nats_cpu_ms_per_msg"] = 1000.0 * ncpu / len(items)
             out["ckpt_bytes"] = max(health(u)["cluster"]["checkpoint_bytes"] for _, u in workers)
-            # real time: one batch a second per bus
-            live = {vid: bs[warm_n : warm_n + int(args.live_s)] for vid, bs in batches.items()}
-            kill_at = int(args.live_s) // 3 if n_workers > 1 else -1
+            # real time: one batch a second per bus, then (2 workers) the same with a SIGKILL
+            n_live = int(args.live_s)
             killed: list[float] = []
 
-            async def real_time() -> None:
+            async def real_time(first: int, kill_at: int) -> None:
                 from busenergy.service.cluster.uplink import JetStreamUplink
 
                 up = JetStreamUplink(nats_url.replace("nats://", "jetstream://"), 30.0)
-                for s in range(int(args.live_s)):
+                for s in range(first, first + n_live):
                     t_s = time.perf_counter()
                     if s == kill_at:
                         workers[0][0].send_signal(signal.SIGKILL)
@@ -314,37 +313,39 @@ def run(
                     await asyncio.gather(
                         *(
                             up.send("telemetry", vid, encode_batch(bs[s]))
-                            for vid, bs in live.items()
+                            for vid, bs in batches.items()
                             if s < len(bs)
                         )
                     )
                     await asyncio.sleep(max(0.0, 1.0 - (time.perf_counter() - t_s)))
                 await up.close()
 
-            async def both() -> None:
-                task = asyncio.ensure_future(real_time())
-                if kill_at >= 0:
-                    while not killed:
-                        await asyncio.sleep(0.01)
-                    survivor = workers[1][1]
-                    t_k = killed[0]
-                    while len(health(survivor)["cluster"]["partitions"]) < PARTITIONS:
-                        await asyncio.sleep(0.05)
-                    out["takeover_owned_s"] = time.perf_counter() - t_k
-                    while (
-                        health(survivor)["cluster"]["lag"] > 0
-                        or health(survivor)["cluster"]["restores"] == 0
-                    ):
-                        await asyncio.sleep(0.05)
-                    out["takeover_caught_up_s"] = time.perf_counter() - t_k
-                await task
-
-            asyncio.run(both())
+            asyncio.run(real_time(warm_n, -1))
             time.sleep(1.0)
-            alive = [u for p, u in workers if p.poll() is None]
-            lat = [health(u)["cluster"]["latency_ms"] for u in alive]
+            lat = [health(u)["cluster"]["latency_ms"] for _, u in workers]
             out["latency_p50_ms"] = max(x["p50"] for x in lat)
             out["latency_p99_ms"] = max(x["p99"] for x in lat)
+
+            async def takeover() -> None:
+                first = warm_n + n_live
+                task = asyncio.ensure_future(real_time(first, first + n_live // 3))
+                while not killed:
+                    await asyncio.sleep(0.01)
+                survivor = workers[1][1]
+                t_k = killed[0]
+                while len(health(survivor)["cluster"]["partitions"]) < PARTITIONS:
+                    await asyncio.sleep(0.05)
+                out["takeover_owned_s"] = time.perf_counter() - t_k
+                while (
+                    health(survivor)["cluster"]["lag"] > 0
+                    or health(survivor)["cluster"]["restores"] == 0
+                ):
+                    await asyncio.sleep(0.05)
+                out["takeover_caught_up_s"] = time.perf_counter() - t_k
+                await task
+
+            if n_workers > 1:
+                asyncio.run(takeover())
         finally:
             for p, _ in workers:
                 if p.poll() is None:
@@ -393,15 +394,21 @@ def main() -> None:
         ),
     )
     ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--keep", action="store_true", help="keep the work folder (logs)")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
+    folder: Any = (
+        contextlib.nullcontext(tempfile.mkdtemp(prefix="bench-scale-"))
+        if args.keep
+        else tempfile.TemporaryDirectory(prefix="bench-scale-")
+    )
+    with folder as tmp:
         work = Path(tmp)
         results = {}
         sim = simulate(work)
         for n in [int(x) for x in args.workers.split(",")]:
             with database(args.pg) as db_url:
                 routes, batches = make_fleet(
-                    sim, db_url, args.buses, args.seconds + args.live_s + 2
+                    sim, db_url, args.buses, args.seconds + 2 * args.live_s + 2
                 )
                 batches = {
                     vid: [replace(b, seq=i) for i, b in enumerate(bs)]

@@ -32,6 +32,7 @@ How the group shares the fleet (names in :mod:`busenergy.service.cluster.setting
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -490,7 +491,13 @@ class ClusterWorker:
                 self._forget(part)
                 return
             except (_Reopen, nats.errors.Error, OSError, TimeoutError) as exc:
-                log.warning("cluster: partition %d: %s; starting it again", part.n, exc)
+                log.warning(
+                    "cluster: partition %d: %s %s; starting it again from its checkpoints",
+                    part.n,
+                    type(exc).__name__,
+                    exc,
+                    exc_info=log.isEnabledFor(logging.DEBUG),
+                )
                 self._forget(part)
                 await asyncio.sleep(0.5)
 
@@ -542,8 +549,12 @@ class ClusterWorker:
                 await asyncio.sleep(self.settings.renew_s / 2)
                 continue
             try:
-                msgs = await psub.fetch(self.settings.fetch_batch, timeout=1.0)
-            except nats.errors.TimeoutError:
+                # one message with a long poll (returns on its arrival), then what else is
+                # there without waiting: a fetch of N waits for N or its timeout
+                msgs = await psub.fetch(1, timeout=1.0)
+                with contextlib.suppress(nats.errors.TimeoutError, TimeoutError):
+                    msgs += await psub.fetch(self.settings.fetch_batch, timeout=0.05)
+            except (nats.errors.TimeoutError, TimeoutError):  # nothing new within 1 s
                 msgs = []
             except NotFoundError:
                 raise _Fenced() from None
