@@ -282,8 +282,10 @@ def run(
                 60,
             )
 
-            def drained() -> bool:
-                return sum(health(u)["samples_processed"] for _, u in workers) >= samples
+            def drained() -> bool:  # every sample processed, nothing left to pull
+                hs = [health(u) for _, u in workers]
+                done = sum(h["samples_processed"] for h in hs) >= samples
+                return done and sum(h["cluster"]["lag"] for h in hs) == 0
 
             wait("backlog drained", drained, 600, 0.1)
             dt = time.perf_counter() - t0

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 from busenergy.engine import VehicleEngine
+from busenergy.engine.learning import RouteProfiles
 from busenergy.records import Prediction, Sample, TripSummary
 from busenergy.service.core import FleetService, VehicleStatus, _Vehicle
 from busenergy.service.ingest import Sequencer
@@ -53,6 +54,26 @@ def status_from_json(obj: dict[str, Any], now: float, stale_after_s: float) -> V
     )
 
 
+class SharedProfiles(RouteProfiles):
+    """The per-route profile cache of a group worker: a profile update made here is told
+    to the other workers (``on_update``), and theirs invalidate the cache here
+    (:meth:`remote_invalidate`), so a trip starting anywhere after an update uses it."""
+
+    def __init__(self, store: Any, use_updated: bool = True) -> None:
+        super().__init__(store, use_updated)
+        self.on_update: Callable[[str], None] | None = None
+
+    def invalidate(self, route_id: str) -> None:
+        """Forget the route's cached profile (it was updated here) and tell the group."""
+        super().invalidate(route_id)
+        if self.on_update is not None:
+            self.on_update(route_id)
+
+    def remote_invalidate(self, route_id: str) -> None:
+        """Another worker updated the route's profile."""
+        super().invalidate(route_id)
+
+
 class ClusterService(FleetService):
     """A :class:`FleetService` for one worker of a group (see the module docstring).
 
@@ -66,6 +87,11 @@ class ClusterService(FleetService):
         self.remote: dict[str, dict[str, Any]] = {}
         self.broken: set[str] = set()
         self.cluster_health: Callable[[], dict[str, Any]] | None = None
+        fleet = self.fleet
+        self.profiles = SharedProfiles(fleet.profiles.store, fleet.profiles.use_updated)
+        fleet.profiles = self.profiles
+        if fleet.learner is not None:
+            fleet.learner.profiles = self.profiles
 
     # ------------------------------------------------------------------ ownership
     def adopt(

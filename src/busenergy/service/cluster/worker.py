@@ -72,8 +72,8 @@ class _StoreDown(Exception):
 
 
 class _Reopen(Exception):
-    """Deliveries were lost in flight (a gap in the consumer sequence) or the lease went
-    stale while processing: start the partition again from its checkpoints."""
+    """Deliveries were lost in flight (a gap in the consumer sequence): start the partition
+    again from its checkpoints."""
 
 
 class _Fenced(Exception):
@@ -249,6 +249,7 @@ class ClusterWorker:
             ) from None
         self._js = self._nc.jetstream(timeout=5.0)
         await self._ensure()
+        await self._share_profile_updates(service)
         from busenergy.service.metrics import register_cluster
 
         register_cluster(service.metrics, self)
@@ -268,6 +269,31 @@ class ClusterWorker:
             self.settings.checkpoint_every,
             self.settings.checkpoint_s,
         )
+
+    async def _share_profile_updates(self, service: ClusterService) -> None:
+        """Profile updates made here invalidate the other workers' caches, and theirs ours
+        (core NATS on ``<prefix>.cluster.<group>.profiles``)."""
+        nc = self._nc
+        assert nc is not None
+        subject = f"{self.settings.prefix}.cluster.{self.settings.group}.profiles"
+        me = self.worker_id.encode()
+
+        async def on_msg(msg: Msg) -> None:
+            worker, _, route = msg.data.partition(b" ")
+            if worker != me:
+                service.profiles.remote_invalidate(route.decode())
+
+        await nc.subscribe(subject, cb=on_msg)
+        loop = asyncio.get_running_loop()
+        pending: set[asyncio.Task[None]] = set()
+
+        def tell(route_id: str) -> None:
+            if self._nc is not None:
+                task = loop.create_task(self._nc.publish(subject, me + b" " + route_id.encode()))
+                pending.add(task)
+                task.add_done_callback(pending.discard)
+
+        service.profiles.on_update = tell
 
     async def _ensure(self) -> None:
         from nats.js import api
@@ -567,9 +593,10 @@ class ClusterWorker:
                 if part.delivered and dseq > part.delivered + 1:
                     raise _Reopen(f"deliveries {part.delivered + 1}..{dseq - 1} lost in flight")
                 part.delivered = dseq
-                if not self._valid(part):
-                    raise _Reopen("lease not renewed in time while processing")
+                while not self._valid(part):  # wait for the lease round (a lost lease
+                    await asyncio.sleep(0.05)  # cancels this task), keeping the order
                 await self._handle(part, msg)
+                await asyncio.sleep(0)  # let the lease round and the API run
                 if service.broken and not service.broken.isdisjoint(part.vehicles):
                     raise _StoreDown()
             if service.broken and not service.broken.isdisjoint(part.vehicles):
