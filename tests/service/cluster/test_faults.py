@@ -173,9 +173,12 @@ def run_group(
         try:
             for w in workers:
                 w.wait_ready()
-            wait_for(
-                "every partition owned once",
-                lambda: partitions_owned(workers) == list(range(PARTITIONS)),
+            wait_for(  # the fair share: 2 partitions each, none twice
+                "every partition owned once, 2 by each worker",
+                lambda: (
+                    partitions_owned(workers) == list(range(PARTITIONS))
+                    and all(len(w.health()["cluster"]["partitions"]) == 2 for w in workers)
+                ),
                 timeout_s=30,
             )
 
@@ -288,7 +291,8 @@ def _on_trip(ctx: Ctx, vid: str) -> bool:
         if w.proc.poll() is None:
             r = httpx.get(f"{w.url}/api/vehicles/{vid}", timeout=5)
             if r.status_code == 200 and r.json()["state"] == "on_trip":
-                return w.health()["cluster"]["vehicles"] > 0
+                if w.health()["cluster"]["vehicles"] > 0:  # its owner (others show it too)
+                    return True
     return False
 
 

@@ -95,3 +95,15 @@ def test_status_json_round_trip(live_day) -> None:  # type: ignore[no-untyped-de
     back = status_from_json(status_to_json(st, "w0"), now=103.0, stale_after_s=5.0)
     assert back == st
     assert status_from_json(status_to_json(st, "w0"), now=106.0, stale_after_s=5.0).stale
+
+
+def test_profile_tables_round_trip_exactly(memory_store) -> None:  # type: ignore[no-untyped-def]
+    from busenergy.engine.snapshot import profile_digest
+    from busenergy.service.cluster.checkpoint import decode_lookup, encode_lookup
+
+    lookup = memory_store.load_profile("T-A", "base").lookup()
+    back = decode_lookup(encode_lookup(lookup))
+    assert back == lookup
+    assert profile_digest(back) == profile_digest(lookup)
+    with pytest.raises(CheckpointError):
+        decode_lookup(encode_lookup(lookup)[:-8])

@@ -14,6 +14,7 @@ consumer of partition n  ``G-p<n>-<r>``: durable, explicit acks, filter
 bucket ``P-leases-G``    ``p.<n>``: the worker owning partition n; ``w.<worker>``: its
                          heartbeat. Entries expire after ``lease_s`` (TTL), renewed
 bucket ``P-ckpt-G``      ``<vehicle key>``: the vehicle's checkpoint (file storage)
+bucket ``P-profiles-G``  ``<digest>``: lookup tables of a profile a checkpointed trip uses
 bucket ``P-vehicles``    ``<vehicle key>``: the vehicle's latest state (memory storage)
 =======================  ==================================================================
 """
@@ -141,6 +142,11 @@ class ClusterSettings:
     def checkpoint_bucket(self) -> str:
         """KV bucket of vehicle checkpoints."""
         return f"{self.prefix}-ckpt-{self.group}"
+
+    @property
+    def profile_bucket(self) -> str:
+        """KV bucket of running trips' profile tables, by digest."""
+        return f"{self.prefix}-profiles-{self.group}"
 
     @property
     def vehicles_bucket(self) -> str:

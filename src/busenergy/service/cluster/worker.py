@@ -48,6 +48,8 @@ from busenergy.errors import BusEnergyError
 from busenergy.service.cluster.checkpoint import (
     Checkpoint,
     CheckpointError,
+    decode_lookup,
+    encode_lookup,
     sequencer_from_state,
     sequencer_state,
 )
@@ -187,6 +189,8 @@ class ClusterWorker:
         self._js: JetStreamContext | None = None
         self._leases: KeyValue | None = None
         self._ckpts: KeyValue | None = None
+        self._profiles: KeyValue | None = None
+        self._lookups: dict[str, Any] = {}  # digest -> ProfileLookup, uploaded or fetched
         self._states: KeyValue | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._published: dict[str, float] = {}
@@ -333,6 +337,7 @@ class ClusterWorker:
 
         self._leases = await bucket(s.lease_bucket, s.lease_s)
         self._ckpts = await bucket(s.checkpoint_bucket, None)
+        self._profiles = await bucket(s.profile_bucket, None)
         self._states = await bucket(s.vehicles_bucket, 86400.0)
 
     async def stop(self) -> None:
@@ -459,6 +464,8 @@ class ClusterWorker:
         if not part.waiting_store:
             for own in list(part.vehicles.values()):
                 await self._checkpoint(own)
+        with contextlib.suppress(Exception):  # the fleet view keeps them until the next owner
+            await self._publish_states(set(part.vehicles))
         nc = self._nc
         if nc is not None and nc.is_connected:
             await nc.flush(timeout=2)
@@ -655,6 +662,16 @@ class ClusterWorker:
         try:
             ck = Checkpoint.decode(entry.value)
             fleet = service.fleet
+            if ck.profile and ck.profile not in self._lookups:
+                assert self._profiles is not None
+                got = await self._profiles.get(ck.profile)
+                if got.value:
+                    self._lookups[ck.profile] = decode_lookup(got.value)
+            lookups = self._lookups
+
+            def source(route_id: str, kind: str, digest: str) -> Any:
+                return lookups.get(digest)
+
             engine = restore_engine(
                 ck.snapshot,
                 fleet.routes,
@@ -663,9 +680,10 @@ class ClusterWorker:
                 fleet.settings,
                 ck.has_drivetrain,
                 fleet.on_record,
+                profile_source=source,
             )
             seqr = sequencer_from_state(ck.sequencer, service.settings.order)
-        except (BusEnergyError, CheckpointError, KeyError, ValueError) as exc:
+        except (BusEnergyError, CheckpointError, KeyError, ValueError, KeyNotFoundError) as exc:
             self.stats.bad_checkpoints += 1
             own.covered = own.last_seq = 0
             log.error("cluster: vehicle %s: checkpoint not restored (%s); starting anew", vid, exc)
@@ -694,13 +712,17 @@ class ClusterWorker:
         msgs = own.pending
         if veh is not None:
             eng = veh.engine
+            digest = await self._share_profile(eng)
+            if digest is None:
+                return False
             data = Checkpoint(
                 vehicle_id=own.vehicle_id,
                 seq=covered,
                 has_drivetrain=eng.has_drivetrain,
                 last_seen=veh.last_seen,
                 sequencer=sequencer_state(veh.sequencer),
-                snapshot=snapshot_engine(eng, embed_profile=True),
+                snapshot=snapshot_engine(eng),
+                profile=digest,
             ).encode()
             try:
                 await kv.put(own.key, data)
@@ -721,6 +743,26 @@ class ClusterWorker:
                 log.debug("cluster: ack failed: %s", exc)
         return True
 
+    async def _share_profile(self, eng: Any) -> str | None:
+        """Digest of the running trip's profile, its tables put in the profile bucket once
+        (``""``: no profile; None: it could not be put, no checkpoint now)."""
+        from busenergy.engine.snapshot import profile_digest
+
+        trip = eng.trip
+        lookup = trip.lookup if trip is not None else None
+        if lookup is None:
+            return ""
+        digest = profile_digest(lookup)
+        if digest not in self._lookups:
+            assert self._profiles is not None
+            try:
+                await self._profiles.put(digest, encode_lookup(lookup))
+            except Exception as exc:  # NATS away: no checkpoint now
+                log.warning("cluster: profile tables not stored: %s", exc)
+                return None
+            self._lookups[digest] = lookup
+        return digest
+
     async def _checkpoint_due(self, part: _Partition) -> None:
         now = self.clock()
         for own in list(part.vehicles.values()):
@@ -740,12 +782,14 @@ class ClusterWorker:
             delay = min(5.0, delay * 1.5)
 
     # ------------------------------------------------------------------ vehicle states
-    async def _publish_states(self) -> None:
+    async def _publish_states(self, only: set[str] | None = None) -> None:
         service = self.service
         kv = self._states
         if service is None or kv is None:
             return
         for status in service.local_statuses():
+            if only is not None and status.vehicle_id not in only:
+                continue
             if self._published.get(status.vehicle_id) == status.last_seen:
                 continue
             obj = status_to_json(status, self.worker_id)
