@@ -20,9 +20,13 @@ Format (our call; an explicit schema, no pickle), all numbers little-endian::
 
 The body (after decompression) is a 4-byte header length, the header (UTF-8 JSON: every
 scalar of the state, floats written with ``repr`` and so exact, NaN and infinities
-included) and then the arrays the header's ``blobs`` lists, back to back: the recorder's
-four float32 arrays, the cleaner's rate window (float64) and, only when asked for, the
-running trip's profile tables (float64).
+included) and then the arrays the header's ``blobs`` lists (name, type ``f`` float32 or
+``d`` float64, count, encoding), back to back: the recorder's four float32 arrays, the
+cleaner's rate window and, only when asked for, the running trip's profile tables.
+Encoding ``raw`` is the values' little-endian bytes; ``xs`` (used with compression) XORs
+each value's bits with the previous value's and groups the bytes by significance, which
+turns the recorder's slowly growing series into runs zlib packs well (exact, reversible).
+A format change that an older reader would misread gets a new FORMAT_VERSION.
 
 **Profiles.** The running trip's profile is named by route, kind and the SHA-256 of its
 lookup tables (:func:`profile_digest`), not copied: a restored trip must use the *same*
@@ -48,8 +52,10 @@ import weakref
 import zlib
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from busenergy.engine.learning import Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
@@ -95,7 +101,12 @@ class SnapshotInfo:
     completed_trips : int
         Completed trips not yet drained [1].
     size_bytes : int
-        Length of the snapshot [B].
+        Length of the snapshot [bytes].
+    has_drivetrain : bool
+        Whether the engine had drive-train data (what :func:`restore_engine` needs).
+    meta : dict
+        What the caller passed as ``meta`` to :func:`snapshot_engine` (e.g. the last
+        stream sequence the snapshot covers), ``{}`` when nothing.
     """
 
     format_version: int
@@ -105,6 +116,8 @@ class SnapshotInfo:
     trip_id: str
     completed_trips: int
     size_bytes: int
+    has_drivetrain: bool = True
+    meta: dict[str, Any] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------- digests
@@ -135,15 +148,38 @@ def _forget(key: int) -> Callable[[weakref.ref[ProfileLookup]], None]:
     return forget
 
 
+_settings_digests: dict[int, tuple[EngineSettings, str]] = {}
+
+
 def settings_digest(settings: EngineSettings) -> str:
-    """SHA-256 (hex, first 16 bytes) of the settings, as a snapshot records them."""
+    """SHA-256 (hex, first 16 bytes) of the settings, as a snapshot records them (cached
+    per settings object: an engine's settings live as long as it)."""
+    hit = _settings_digests.get(id(settings))
+    if hit is not None and hit[0] is settings:
+        return hit[1]
     text = json.dumps(settings.to_dict(), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    digest = hashlib.sha256(text.encode()).hexdigest()[:32]
+    if len(_settings_digests) >= 256:
+        _settings_digests.clear()
+    _settings_digests[id(settings)] = (settings, digest)  # held: the id stays unique
+    return digest
+
+
+_route_digests: dict[tuple[int, ...], tuple[list[Route], str]] = {}
 
 
 def _routes_digest(routes: list[Route]) -> str:
+    """SHA-256 (hex, first 16 bytes) of these routes' definitions (cached per objects)."""
+    key = tuple(id(r) for r in routes)
+    hit = _route_digests.get(key)
+    if hit is not None:
+        return hit[1]
     text = json.dumps([r.to_dict() for r in routes], sort_keys=True, default=repr)
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    digest = hashlib.sha256(text.encode()).hexdigest()[:32]
+    if len(_route_digests) >= 1024:
+        _route_digests.clear()
+    _route_digests[key] = (routes, digest)  # holding the routes keeps their ids unique
+    return digest
 
 
 def _lookup_tables(lookup: ProfileLookup) -> tuple[list[float], ...]:
@@ -162,9 +198,44 @@ def _array_bytes(a: array[float]) -> bytes:
     return a.tobytes()
 
 
+def _encode(a: array[float], encoding: str) -> bytes:
+    """An array's bytes: ``raw`` (little-endian) or ``xs`` (each value's bits XORed with
+    the previous value's, then the bytes grouped by significance: slowly changing series
+    become long runs of equal bytes that zlib packs well; exact and reversible)."""
+    raw = _array_bytes(a)
+    if encoding == "raw":
+        return raw
+    size = _ITEM_SIZE[a.typecode]
+    bits = np.frombuffer(raw, dtype=f"<u{size}")
+    x = bits.copy()
+    x[1:] ^= bits[:-1]
+    return x.view(np.uint8).reshape(-1, size).T.tobytes()
+
+
+def _decode(raw: bytes, typecode: str, encoding: str) -> array[float]:
+    """Inverse of :func:`_encode`."""
+    if encoding == "xs":
+        size = _ITEM_SIZE[typecode]
+        x = np.frombuffer(raw, dtype=np.uint8).reshape(size, -1).T.copy().view(f"<u{size}")
+        raw = np.bitwise_xor.accumulate(x.ravel()).astype(f"<u{size}").tobytes()
+    elif encoding != "raw":
+        raise ValueError(f"unknown array encoding {encoding!r}")
+    if typecode not in _ITEM_SIZE:
+        raise ValueError(f"unknown array type {typecode!r}")
+    a: array[float] = array(typecode)
+    a.frombytes(raw)
+    if _BIG_ENDIAN:
+        a.byteswap()
+    return a
+
+
 # ---------------------------------------------------------------------- snapshot
 def snapshot_engine(
-    engine: VehicleEngine, *, embed_profile: bool = False, compress: bool = True
+    engine: VehicleEngine,
+    *,
+    embed_profile: bool = False,
+    compress: bool = True,
+    meta: dict[str, Any] | None = None,
 ) -> bytes:
     """The whole state of ``engine`` as bytes (format: module docstring).
 
@@ -177,13 +248,18 @@ def snapshot_engine(
         that still holds that profile (tens to hundreds of kB more, by route length).
     compress : bool
         Compress the body with zlib.
+    meta : dict or None
+        The caller's own JSON-serialisable data, kept in the same bytes and returned by
+        :func:`snapshot_info` (a checkpoint's stream position, so that what the snapshot
+        covers and the snapshot are written in one value).
 
     Returns
     -------
     bytes
-        The snapshot [B].
+        The snapshot [bytes].
     """
     blobs: list[tuple[str, array[float]]] = []
+    encoding = "xs" if compress else "raw"
     cleaner = engine.cleaner.get_state()
     blobs.append(("cleaner.dts", array("d", cleaner.pop("dts"))))
     detector = engine.detector.get_state()
@@ -215,15 +291,16 @@ def snapshot_engine(
         "trip": trip_state,
         "profile_tables": profile_tables,
         "completed": [s.to_dict() for s in engine.completed],
-        "blobs": [[name, a.typecode, len(a)] for name, a in blobs],
+        "meta": {} if meta is None else dict(meta),
+        "blobs": [[name, a.typecode, len(a), encoding] for name, a in blobs],
     }
     head = json.dumps(header, separators=(",", ":")).encode()
     parts = [_U32.pack(len(head)), head]
-    parts.extend(_array_bytes(a) for _, a in blobs)
+    parts.extend(_encode(a, encoding) for _, a in blobs)
     body = b"".join(parts)
     flags = 0
     if compress:
-        body = zlib.compress(body, 6)
+        body = zlib.compress(body, 1)
         flags |= FLAG_ZLIB
     return _PREFIX.pack(MAGIC, FORMAT_VERSION, flags, len(body), zlib.crc32(body)) + body
 
@@ -267,19 +344,15 @@ def _open(data: bytes) -> tuple[dict[str, Any], dict[str, array[float]]]:
             raise ValueError("header is not a JSON object")
         pos = 4 + n_head
         blobs: dict[str, array[float]] = {}
-        for name, typecode, count in header["blobs"]:
+        for name, typecode, count, encoding in header["blobs"]:
             size = _ITEM_SIZE[typecode] * int(count)
             if pos + size > len(body):
                 raise ValueError(f"blob {name} runs past the end")
-            a = array(typecode)
-            a.frombytes(body[pos : pos + size])
-            if _BIG_ENDIAN:
-                a.byteswap()
-            blobs[str(name)] = a
+            blobs[str(name)] = _decode(body[pos : pos + size], typecode, str(encoding))
             pos += size
         if pos != len(body):
             raise ValueError(f"{len(body) - pos} bytes after the last blob")
-    except (ValueError, KeyError, TypeError, struct.error, zlib.error) as exc:
+    except (ValueError, KeyError, TypeError, OverflowError, struct.error, zlib.error) as exc:
         raise SnapshotError(f"engine snapshot malformed ({exc}); it cannot be restored") from None
     return header, blobs
 
@@ -308,6 +381,8 @@ def snapshot_info(data: bytes) -> SnapshotInfo:
             trip_id="" if trip is None else str(trip["trip_id"]),
             completed_trips=len(header["completed"]),
             size_bytes=len(data),
+            has_drivetrain=bool(header["engine"]["has_drivetrain"]),
+            meta=dict(header["meta"]),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SnapshotError(f"engine snapshot malformed ({exc}); it cannot be restored") from None
@@ -374,7 +449,7 @@ def restore_engine(
         )
     except SnapshotError:
         raise
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
         # UnknownRouteError is a KeyError, InputError a ValueError
         text = str(exc) if isinstance(exc, BusEnergyError) else f"{type(exc).__name__}: {exc}"
         raise SnapshotError(f"engine snapshot cannot be restored: {text}") from None
