@@ -7,10 +7,12 @@ profiles into a PostgreSQL database of its own (``--pg``, created and dropped), 
 own ``nats-server`` (JetStream file storage, the group's mapping) and, for 1 and then 2
 workers:
 
-1. **backlog**: every virtual bus's ``--seconds`` of 10 Hz telemetry (each around a
-   departure of a simulated bus, so all are on a trip) published into the stream first,
-   then the workers started: the sustained samples/s while they drain it, the CPU seconds
-   per sample of each worker and of nats-server (``psutil``);
+1. **backlog**: once the workers own their fair share of the partitions, every virtual
+   bus's ``--seconds`` of 10 Hz telemetry (each around a departure of a simulated bus, so
+   all are on a trip) is published as fast as the stream takes it: the sustained samples/s
+   from the first publish until the workers processed everything, the CPU seconds per
+   sample of each worker and per message of nats-server (``psutil``, the publisher's load
+   on the server included);
 2. **real time**: every bus sends one batch of ten samples a second for ``--live-s``:
    latency p50/p99 from the stream's timestamp of a message to its processing (the
    workers' ``/healthz``);
@@ -246,8 +248,6 @@ def run(
         from busenergy.service.cluster.worker import prepare_group
 
         asyncio.run(prepare_group(nats_url, ClusterSettings(group="b", partitions=PARTITIONS)))
-        dt_pub = asyncio.run(publish(nats_url, items))
-        out["publish_msgs_per_s"] = len(items) / dt_pub
         wargs = [
             "--routes",
             str(routes),
@@ -260,27 +260,29 @@ def run(
             "--partitions",
             str(PARTITIONS),
             "--lease",
-            "3",
+            str(args.lease),
             "--checkpoint-every",
             str(args.checkpoint_every),
             "--checkpoint-interval",
-            "2",
+            str(args.checkpoint_interval),
         ]
-        # the group exists (stream, buckets) once a worker started; the backlog went in before
+        # the workers settle on their fair share first, then the backlog goes in as fast as
+        # the stream takes it (faster than they process it) and they drain it
         workers = [start_worker(f"w{k}", wargs, run_dir) for k in range(n_workers)]
         procs = [psutil.Process(p.pid) for p, _ in workers]
         try:
             wait("workers listening", lambda: all(health(u) for _, u in workers), 60)
+            share = PARTITIONS // n_workers
+            wait(
+                "the fair share owned",
+                lambda: all(len(health(u)["cluster"]["partitions"]) == share for _, u in workers),
+                60,
+            )
             cpu0 = [p.cpu_times() for p in procs]
             ncpu0 = nats_proc.cpu_times()
             t0 = time.perf_counter()
-            wait(
-                "every partition owned",
-                lambda: (
-                    sum(len(health(u)["cluster"]["partitions"]) for _, u in workers) == PARTITIONS
-                ),
-                60,
-            )
+            dt_pub = asyncio.run(publish(nats_url, items))
+            out["publish_msgs_per_s"] = len(items) / dt_pub
 
             def drained() -> bool:  # every sample processed, nothing left to pull
                 hs = [health(u) for _, u in workers]
@@ -360,26 +362,29 @@ def run(
 
 
 def model(r: dict[str, float], checkpoint_every: int) -> str:
-    buses, hz = 10_000, 10.0
+    """Workers and NATS servers for 10,000 buses at 10 Hz from the measured costs."""
+    buses, hz, util = 10_000, 10.0, 0.6
     samples_s = buses * hz
-    batches_s = buses * 1.0
-    # messages through NATS per second: telemetry in, its ack, checkpoints, vehicle states
-    msgs_s = batches_s * (1 + 1) + batches_s / checkpoint_every + buses * 1.0
-    util = 0.6
+    batches_s = buses * 1.0  # one batch of ten samples a second per bus
     worker_cores = samples_s * r["cpu_ms_per_sample"] / 1000.0 / util
-    nats_cores = msgs_s * r["nats_cpu_ms_per_msg"] / 1000.0 / 2 / util
+    # nats-server CPU per telemetry message as measured while the workers drained the
+    # backlog: storing it, delivering it, its ack, its share of the checkpoints (1 in
+    # checkpoint_every) and of the vehicle-state puts; the real-time state puts (1/s per
+    # bus) counted again as one message each (an overestimate)
+    nats_cores = (batches_s + buses) * r["nats_cpu_ms_per_msg"] / 1000.0 / util
     ckpt_mb_s = batches_s / checkpoint_every * r["ckpt_bytes"] / 1e6
     return (
-        f"model, 10,000 buses at 10 Hz ({samples_s:,.0f} samples/s, {batches_s:,.0f} batches/s):\n"
-        f"  workers: {samples_s:,.0f} x {r['cpu_ms_per_sample']:.4f} ms / {util:.0%} load "
-        f"= {math.ceil(worker_cores)} single-core workers\n"
-        f"  NATS: ~{msgs_s:,.0f} msgs/s (telemetry, acks, checkpoints every "
-        f"{checkpoint_every}, states 1/s) x {r['nats_cpu_ms_per_msg']:.4f} ms (measured per "
-        f"telemetry message, about half of it the message and half its ack) = "
-        f"{msgs_s * r['nats_cpu_ms_per_msg'] / 2000:.1f} cores -> "
-        f"{max(1, math.ceil(nats_cores / 4))} server(s) of 4 cores at {util:.0%}; checkpoints "
-        f"{ckpt_mb_s:.0f} MB/s (largest {r['ckpt_bytes'] / 1e3:.0f} kB); 3 servers for R=3 "
-        "replication triple the storage traffic"
+        f"model, 10,000 buses at 10 Hz ({samples_s:,.0f} samples/s, {batches_s:,.0f} "
+        "batches/s), each process at most 60 % busy:\n"
+        f"  workers: {samples_s:,.0f} samples/s x {r['cpu_ms_per_sample']:.4f} ms = "
+        f"{samples_s * r['cpu_ms_per_sample'] / 1000:.1f} cores -> "
+        f"{math.ceil(worker_cores)} workers (one core each; Python runs one loop per process)\n"
+        f"  NATS: {batches_s + buses:,.0f} msgs/s x {r['nats_cpu_ms_per_msg']:.4f} ms = "
+        f"{(batches_s + buses) * r['nats_cpu_ms_per_msg'] / 1000:.1f} cores -> "
+        f"{max(1, math.ceil(nats_cores / 4))} server(s) of 4 cores without replication, "
+        f"{3 * max(1, math.ceil(nats_cores / 4))} for a 3-replica stream and buckets; "
+        f"checkpoints {ckpt_mb_s:.1f} MB/s to storage (largest measured "
+        f"{r['ckpt_bytes'] / 1e3:.1f} kB, every {checkpoint_every} batches per bus)"
     )
 
 
@@ -389,6 +394,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="backlog per bus [s]")
     ap.add_argument("--live-s", type=float, default=15.0, help="real-time phase [s]")
     ap.add_argument("--checkpoint-every", type=int, default=30)
+    ap.add_argument("--checkpoint-interval", type=float, default=10.0)
+    ap.add_argument("--lease", type=float, default=6.0)
     ap.add_argument(
         "--pg",
         default=os.environ.get(
@@ -435,7 +442,7 @@ def main() -> None:
                 print(
                     f"  SIGKILL of w0: survivor owns every partition after "
                     f"{r['takeover_owned_s']:.2f} s, caught up after "
-                    f"{r['takeover_caught_up_s']:.2f} s (lease 3 s)"
+                    f"{r['takeover_caught_up_s']:.2f} s (lease {args.lease:g} s)"
                 )
         if 1 in results and 2 in results:
             print(
