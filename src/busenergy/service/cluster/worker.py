@@ -55,7 +55,13 @@ from busenergy.service.cluster.checkpoint import (
 )
 from busenergy.service.cluster.service import ClusterService, status_to_json
 from busenergy.service.cluster.settings import STREAM, ClusterSettings, vehicle_key
-from busenergy.service.transports._common import TransportStats, ingest_message
+from busenergy.service.transports._common import (
+    Outbox,
+    TransportStats,
+    encode_predictions,
+    encode_trip,
+    ingest_message,
+)
 from busenergy.service.transports.nats import check_nats_url
 
 if TYPE_CHECKING:
@@ -64,6 +70,7 @@ if TYPE_CHECKING:
     from nats.js.client import JetStreamContext
     from nats.js.kv import KeyValue
 
+    from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
 
 log = logging.getLogger("busenergy.service.cluster")
@@ -195,6 +202,7 @@ class ClusterWorker:
         self._tasks: list[asyncio.Task[None]] = []
         self._published: dict[str, float] = {}
         self._rewatch = asyncio.Event()
+        self._outbox = Outbox("jetstream", self.tstats, 20_000, errors=(OSError, ConnectionError))
         self._stopping = False
         # (wall time, seconds from the stream's timestamp to processing) of recent messages
         self._latency: deque[tuple[float, float]] = deque(maxlen=100_000)
@@ -254,6 +262,8 @@ class ClusterWorker:
         self._js = self._nc.jetstream(timeout=5.0)
         await self._ensure()
         await self._share_profile_updates(service)
+        self._outbox.start(self._publish_output)
+        service.listeners.append(self)
         from busenergy.service.metrics import register_cluster
 
         register_cluster(service.metrics, self)
@@ -363,6 +373,10 @@ class ClusterWorker:
         for task in self._tasks[1:]:
             task.cancel()
         await asyncio.gather(*self._tasks[1:], return_exceptions=True)
+        service = self.service
+        if service is not None and self in service.listeners:
+            service.listeners.remove(self)
+        await self._outbox.stop()
         nc, self._nc = self._nc, None
         try:
             await asyncio.wait_for(nc.flush(), 2.0)
@@ -374,6 +388,29 @@ class ClusterWorker:
             self.worker_id,
             ", ".join(f"{k}={v}" for k, v in self.stats.__dict__.items()),
         )
+
+    # ------------------------------------------------------------------ outputs
+    def on_predictions(self, vehicle_id: str, predictions: list[Prediction]) -> None:
+        """Queue a PredictionBatch on ``<prefix>.predictions.<vehicle_id>`` (as the NATS
+        transport does; a replay after a takeover publishes its predictions again)."""
+        subject = f"{self.settings.prefix}.predictions.{vehicle_id}"
+        self._outbox.put(subject, encode_predictions(predictions))
+
+    def on_trip(self, summary: TripSummary) -> None:
+        """Queue the trip event on ``<prefix>.trips.<vehicle_id>``."""
+        subject = f"{self.settings.prefix}.trips.{summary.vehicle_id}"
+        self._outbox.put(subject, encode_trip(summary))
+
+    async def _publish_output(self, subject: str, payload: bytes, qos: int) -> None:
+        import nats
+
+        nc = self._nc
+        if nc is None:
+            raise ConnectionError("the group worker is stopped")
+        try:
+            await nc.publish(subject, payload)
+        except nats.errors.Error as exc:
+            raise ConnectionError(str(exc)) from None
 
     # ------------------------------------------------------------------ leases
     def _lease_value(self) -> bytes:
