@@ -28,7 +28,7 @@ from busenergy.uplink.protocol import (
 )
 
 #: URL schemes :func:`open_uplink` takes.
-SCHEMES: tuple[str, ...] = ("http", "https", "nats", "tls", "mqtt", "mqtts")
+SCHEMES: tuple[str, ...] = ("http", "https", "nats", "tls", "mqtt", "mqtts", "jetstream")
 
 
 def open_uplink(
@@ -45,7 +45,8 @@ def open_uplink(
     ----------
     url : str
         ``http://HOST:PORT`` (the service's HTTP ingest), ``nats://HOST:PORT`` or
-        ``mqtt://HOST:PORT`` (the broker the service takes telemetry from).
+        ``mqtt://HOST:PORT`` (the broker the service takes telemetry from), or
+        ``jetstream://HOST:PORT`` (the stream of a ``serve --group`` worker group).
     ack_timeout_s : float
         Time to wait for each acknowledgement [s].
     max_in_flight : int
@@ -85,6 +86,10 @@ def open_uplink(
             token=token,
             verify=auth.ssl_context() if auth.tls_ca is not None else None,
         )
+    if parts.scheme == "jetstream":  # a worker group's stream (busenergy serve --group)
+        from busenergy.service.cluster.uplink import JetStreamUplink
+
+        return JetStreamUplink(url, ack_timeout_s=ack_timeout_s)
     if parts.scheme in ("nats", "tls"):
         from busenergy.uplink.nats import NatsUplink
 
