@@ -396,7 +396,13 @@ def evaluate_cmd(
         import pandas as pd
 
         from busenergy.engine import EngineSettings
-        from busenergy.evaluate import run_evaluation, split_days, summary_table, write_report
+        from busenergy.evaluate import (
+            direction_tables,
+            run_evaluation,
+            split_days,
+            summary_table,
+            write_report,
+        )
         from busenergy.routes import load_routes
 
         route_set = load_routes(routes)
@@ -415,6 +421,8 @@ def evaluate_cmd(
         )
         path = write_report(result, out_dir)
         out.print(summary_table(result))
+        for table in direction_tables(result):
+            out.print(table)
         out.print(f"report: {path}")
 
 

@@ -196,9 +196,12 @@ def test_bridged_energy_is_reported_and_lowers_reliability(day):
     trip = first["trip"]
     pred = result.predictions[result.predictions["trip"] == trip]
     after = pred[pred["time"] > t0 + 160]
-    share = after["bridged_kwh"] / after["measured_kwh"] * 100.0
+    # the reliability's denominator: max(energy so far, floor share * normative) (issue 8)
+    den = np.maximum(after["measured_kwh"].abs(), after["normative_kwh"].abs())
+    share = after["bridged_kwh"] / den * 100.0
     np.testing.assert_allclose(after["bridged_kwh"], first["bridged_kwh"], rtol=1e-12)
-    bound = np.maximum(0.0, 100.0 - 5.0 * (after["error_pct"].abs() + share))
+    dev = (after["estimated_kwh"] - after["measured_kwh"]).abs() / den * 100.0
+    bound = np.maximum(0.0, 100.0 - 5.0 * (dev + share))
     assert (after["reliability"] <= np.where(bound > 95.0, 100.0, bound) + 1e-9).all()
     ref = clean.predictions[clean.predictions["trip"] == clean.trips["trip"].iloc[0]]
     assert after["reliability"].mean() < ref[ref["time"] > t0 + 160]["reliability"].mean()

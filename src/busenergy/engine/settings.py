@@ -73,6 +73,11 @@ class EngineSettings:
         Instantaneous error limit of the checks (PER-1) [%].
     reliability_limit_pct : float
         Reliability below this fails the reliability check (PER-4) [%].
+    reliability_floor_share : float
+        (issue 8) The reliability's error divides by max(|energy so far|, this share of
+        the trip's normative energy), so it stays meaningful where energy so far is near
+        zero (``busenergy.engine.vehicle.reliability_error_pct``); 0 gives SYSTEM.md 7's
+        error relative to energy so far [1].
     mass_half_share, battery_only_half_share, aux_half_share : float
         (issue 8) The remainder's corrections (mass with drive-train data, mass on battery
         power alone, aux gain) move it away from the normative remainder with weight
@@ -107,6 +112,7 @@ class EngineSettings:
     check_after_samples: int = 10
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
+    reliability_floor_share: float = 1.0
     mass_half_share: float = 0.0
     battery_only_half_share: float = 0.8
     aux_half_share: float = 0.0
@@ -145,7 +151,12 @@ class EngineSettings:
             raise InputError("stand_speed_m_s must be below move_speed_m_s")
         if self.update_history_trips < 0:
             raise InputError("update_history_trips must be >= 0")
-        for name in ("mass_half_share", "battery_only_half_share", "aux_half_share"):
+        for name in (
+            "mass_half_share",
+            "battery_only_half_share",
+            "aux_half_share",
+            "reliability_floor_share",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise InputError(f"engine setting {name} must be finite and >= 0, got {value}")

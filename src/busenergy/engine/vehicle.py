@@ -56,6 +56,45 @@ _ALWAYS = ck.ESTIMATION_ACTIVE
 _ERRORS_OK = ck.DRIVE_OK | ck.AUX_OK | ck.TOTAL_OK
 
 
+def reliability_error_pct(
+    estimated_kwh: float,
+    measured_kwh: float,
+    floor_kwh: float,
+    bridged_kwh: float = 0.0,
+) -> float:
+    """The error the reliability is computed from (our call, issue 8) [%].
+
+    |estimated - measured| / max(|measured|, floor) * 100, plus the energy bridged over
+    gaps over the same denominator (it is the model's, not a measurement). SYSTEM.md 7's
+    error divides by the energy so far, which says nothing where that is near zero or
+    negative (a regenerating downhill: 0.05 kWh off reads as 100 %). The floor is
+    ``EngineSettings.reliability_floor_share`` times the trip's expected (normative)
+    energy: until the energy so far reaches it, the deviation is read as a share of what
+    the trip is expected to need - the unit its forecast is judged in - and from there on
+    it is the source's error. A denominator of at most 1e-6 kWh gives 0.
+
+    Parameters
+    ----------
+    estimated_kwh : float
+        The model's energy since trip start [kWh].
+    measured_kwh : float
+        Measured energy since trip start [kWh].
+    floor_kwh : float
+        Smallest denominator [kWh].
+    bridged_kwh : float
+        Energy estimated over gaps so far, >= 0 [kWh].
+    """
+    d = measured_kwh if measured_kwh >= 0.0 else -measured_kwh
+    if d < floor_kwh:
+        d = floor_kwh
+    if not d > 1e-6:
+        return 0.0
+    a = estimated_kwh - measured_kwh
+    if a < 0.0:
+        a = -a
+    return (a + bridged_kwh) / d * 100.0
+
+
 def reliability_pct(error_pct: float) -> float:
     """Reliability of SYSTEM.md 7: 100 - 5 |error| within 20 %, else 0 [%].
 
@@ -259,6 +298,7 @@ class VehicleEngine:
         self._limit_pct = settings.error_limit_pct
         self._limit_frac = settings.error_limit_pct * 0.01
         self._rel_limit = settings.reliability_limit_pct
+        self._rel_floor = settings.reliability_floor_share
         self._scheduled = "\0"  # no route_id seen yet
         self.trip: _Trip | None = None
         self.completed: list[TripSummary] = []
@@ -468,10 +508,21 @@ class VehicleEngine:
         # --- error, reliability (SYSTEM.md 7) and checks (SYSTEM.md 9)
         err = (est - meas) / meas * 100.0 if meas > 1e-6 else 0.0
         a = err if err >= 0.0 else -err
-        # (our call) energy bridged over gaps is the model's, not a measurement: the error
-        # could be larger by its share, so the reliability counts it as error
+        # the reliability's error: reliability_error_pct inlined. (our call, issue 8) the
+        # denominator is max(|energy so far|, floor share * |normative|), meaningful where
+        # the energy so far is near zero; (our call) energy bridged over gaps is the
+        # model's, not a measurement: the error could be larger by its share, so the
+        # reliability counts it as error
         bridged_j = trip.bridged_j
-        a_rel = a + bridged_j / eb * 100.0 if bridged_j > 0.0 and eb > 0.0 else a
+        normative = trip.normative_kwh
+        den = meas if meas >= 0.0 else -meas
+        floor_kwh = self._rel_floor * (normative if normative >= 0.0 else -normative)
+        if den < floor_kwh:
+            den = floor_kwh
+        if den > 1e-6:
+            a_rel = (abs(est - meas) + bridged_j * INV_J_PER_KWH) / den * 100.0
+        else:
+            a_rel = 0.0
         # reliability_pct inlined (NaN -> 0)
         rel = 0.0 if not a_rel <= 20.0 else (100.0 if a_rel < 1.0 else 100.0 - 5.0 * a_rel)
         mask = trip.checks
@@ -505,7 +556,6 @@ class VehicleEngine:
                 mask |= ck.AUX_OK
         if rel > self._rel_limit:
             mask |= ck.RELIABILITY_OK
-        normative = trip.normative_kwh
         return Prediction(
             cl.time_s,
             self.vehicle_id,

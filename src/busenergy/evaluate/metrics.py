@@ -5,7 +5,7 @@ trip's final measured energy, and returns percentages of that energy. The frame-
 helpers (:func:`trip_metrics`, :func:`evaluate_trips`, :func:`summarise`) only pick the
 columns of the Predictions and Trips CSVs (CONTRACT.md) and call them.
 
-Metrics, all absolute values in percent:
+Metrics, all absolute values, in percent and (our call, issue 8) in kWh:
 
 - offline error: |E_offline - E_measured| / E_measured of the normative estimate, fixed
   for the whole trip (SYSTEM.md 5; the source: 18.5 % mean, up to 40 %).
@@ -16,6 +16,16 @@ Metrics, all absolute values in percent:
   whose progress is >= f; the error of the end-of-trip prediction made part-way
   (SYSTEM.md 7 (our call)).
 - error progression: either error against distance fraction, averaged in bins.
+
+Eq. 6.4 (and the instantaneous error so far) divide by energy *so far*, which says little
+where that passes near zero (a downhill direction regenerating most of the way: a few
+kWh net for the whole trip). So every error is also given in kWh, and the tracking error
+also relative to the trip's total energy:
+
+- ``*_kwh``: the absolute error in kWh (offline, forecasts at f, final forecast);
+- tracking deviation: mean and worst over the trip's samples of |E_est(k) - E_meas(k)|
+  in kWh, and the same relative to the trip's final measured energy (``*_total_pct``).
+  The offline and forecast errors already are relative to the trip's total energy.
 """
 
 from __future__ import annotations
@@ -64,6 +74,13 @@ def relative_error_pct(estimate_kwh: float, reference_kwh: float) -> float:
     if not (math.isfinite(estimate_kwh) and math.isfinite(reference_kwh)) or reference_kwh == 0:
         return math.nan
     return abs(estimate_kwh - reference_kwh) / abs(reference_kwh) * 100.0
+
+
+def absolute_error_kwh(estimate_kwh: float, reference_kwh: float) -> float:
+    """Absolute error |estimate - reference| (NaN when either is not finite) [kWh]."""
+    if not (math.isfinite(estimate_kwh) and math.isfinite(reference_kwh)):
+        return math.nan
+    return abs(estimate_kwh - reference_kwh)
 
 
 def signed_error_pct(estimate_kwh: float, reference_kwh: float) -> float:
@@ -122,6 +139,101 @@ def accumulated_tracking_error_pct(
     return relative_error_pct(float(np.sum(est[ok])), float(np.sum(meas[ok])))
 
 
+def tracking_deviation_kwh(
+    estimated_kwh: npt.ArrayLike, measured_kwh: npt.ArrayLike
+) -> tuple[float, float]:
+    """Mean and worst absolute deviation of the energy-so-far estimate [kWh].
+
+    mean_k |est(k) - meas(k)| and max_k |est(k) - meas(k)| over the trip's samples with
+    both values finite: the tracking error in kWh, meaningful where energy so far is
+    near zero (eq. 6.4 divides by it).
+
+    Parameters
+    ----------
+    estimated_kwh : array_like
+        The model's estimate of energy since trip start, shape (n_samples,) [kWh].
+    measured_kwh : array_like
+        Measured battery energy since trip start, shape (n_samples,) [kWh].
+
+    Returns
+    -------
+    (float, float)
+        Mean and maximum; NaN without finite samples [kWh].
+    """
+    est = _as_float(estimated_kwh)
+    meas = _as_float(measured_kwh)
+    if est.shape != meas.shape:
+        raise ValueError(
+            f"estimated_kwh has {est.shape[0]} samples and measured_kwh {meas.shape[0]}; "
+            "pass the same trip's rows for both"
+        )
+    dev = np.abs(est - meas)
+    dev = dev[np.isfinite(dev)]
+    if not dev.size:
+        return math.nan, math.nan
+    return float(np.mean(dev)), float(np.max(dev))
+
+
+def share_of_total_pct(error_kwh: float, total_kwh: float) -> float:
+    """An error in kWh relative to the trip's total energy, error / |total| * 100 [%].
+
+    NaN when either is not finite or the total is zero.
+    """
+    if not (math.isfinite(error_kwh) and math.isfinite(total_kwh)) or total_kwh == 0:
+        return math.nan
+    return abs(error_kwh) / abs(total_kwh) * 100.0
+
+
+def _forecast_indices(
+    progress: npt.ArrayLike, projected_kwh: npt.ArrayLike, at: Sequence[float]
+) -> tuple[FloatArray, dict[float, int]]:
+    """The projections and, per fraction, the index of the first usable sample past it."""
+    prog = _as_float(progress)
+    proj = _as_float(projected_kwh)
+    if prog.shape != proj.shape:
+        raise ValueError(
+            f"progress has {prog.shape[0]} samples and projected_kwh {proj.shape[0]}; "
+            "pass the same trip's rows for both"
+        )
+    usable = np.isfinite(proj) & np.isfinite(prog)
+    out: dict[float, int] = {}
+    for f in at:
+        hits = np.flatnonzero(usable & (prog >= f))
+        out[float(f)] = int(hits[0]) if hits.size else -1
+    return proj, out
+
+
+def forecast_errors_kwh(
+    progress: npt.ArrayLike,
+    projected_kwh: npt.ArrayLike,
+    final_kwh: float,
+    at: Sequence[float] = FORECAST_FRACTIONS,
+) -> dict[float, float]:
+    """:func:`forecast_errors_pct` in kWh: |E_projected(k_f) - E_final| [kWh].
+
+    Parameters
+    ----------
+    progress : array_like
+        Distance / reference route length, shape (n_samples,), in time order [1].
+    projected_kwh : array_like
+        Online estimate of the whole trip's energy, shape (n_samples,) [kWh].
+    final_kwh : float
+        The trip's final measured energy [kWh].
+    at : sequence of float
+        Distance fractions [1].
+
+    Returns
+    -------
+    dict
+        Fraction -> absolute error [kWh]; NaN where the trip never reached the fraction.
+    """
+    proj, idx = _forecast_indices(progress, projected_kwh, at)
+    return {
+        f: absolute_error_kwh(float(proj[i]), final_kwh) if i >= 0 else math.nan
+        for f, i in idx.items()
+    }
+
+
 def forecast_errors_pct(
     progress: npt.ArrayLike,
     projected_kwh: npt.ArrayLike,
@@ -149,21 +261,11 @@ def forecast_errors_pct(
     dict
         Fraction -> absolute error [%]; NaN where the trip never reached the fraction.
     """
-    prog = _as_float(progress)
-    proj = _as_float(projected_kwh)
-    if prog.shape != proj.shape:
-        raise ValueError(
-            f"progress has {prog.shape[0]} samples and projected_kwh {proj.shape[0]}; "
-            "pass the same trip's rows for both"
-        )
-    usable = np.isfinite(proj) & np.isfinite(prog)
-    out: dict[float, float] = {}
-    for f in at:
-        hits = np.flatnonzero(usable & (prog >= f))
-        out[float(f)] = (
-            relative_error_pct(float(proj[hits[0]]), final_kwh) if hits.size else math.nan
-        )
-    return out
+    proj, idx = _forecast_indices(progress, projected_kwh, at)
+    return {
+        f: relative_error_pct(float(proj[i]), final_kwh) if i >= 0 else math.nan
+        for f, i in idx.items()
+    }
 
 
 def error_progression(
@@ -232,8 +334,8 @@ def reliable_fraction(
     return float(np.mean(rel > required_pct)) if rel.size else math.nan
 
 
-def _forecast_key(fraction: float) -> str:
-    return f"forecast_error_{round(fraction * 100):d}_pct"
+def _forecast_key(fraction: float, unit: str = "pct") -> str:
+    return f"forecast_error_{round(fraction * 100):d}_{unit}"
 
 
 @dataclass(frozen=True)
@@ -286,6 +388,16 @@ class TripMetrics:
         Simulator ground-truth battery energy of the trip, NaN when unknown [kWh].
     measurement_error_pct : float
         |measured - true| / true, NaN when unknown [%].
+    offline_error_kwh : float
+        |normative - measured| [kWh].
+    tracking_error_kwh, tracking_error_max_kwh : float
+        Mean and worst |estimated - measured| energy so far over the samples [kWh].
+    tracking_error_total_pct, tracking_error_max_total_pct : float
+        The same relative to the trip's measured energy [%].
+    final_forecast_error_kwh : float
+        |last projection - measured| [kWh].
+    forecast_error_kwh : dict[float, float]
+        Distance fraction [1] -> |projection made there - measured| [kWh].
     """
 
     scenario: str
@@ -314,20 +426,48 @@ class TripMetrics:
     tracking_progression_pct: tuple[float, ...] = ()
     true_kwh: float = math.nan
     measurement_error_pct: float = math.nan
+    offline_error_kwh: float = math.nan
+    tracking_error_kwh: float = math.nan
+    tracking_error_max_kwh: float = math.nan
+    tracking_error_total_pct: float = math.nan
+    tracking_error_max_total_pct: float = math.nan
+    final_forecast_error_kwh: float = math.nan
+    forecast_error_kwh: dict[float, float] = field(default_factory=dict)
 
     def to_row(self) -> dict[str, Any]:
-        """One flat row for ``per_trip.csv``: scalars only, forecasts as columns."""
+        """One flat row for ``per_trip.csv``: scalars only, forecasts as columns.
+
+        The columns of the fields added for issue 8 (errors in kWh, the tracking error
+        relative to the trip's energy) come after the earlier ones, in field order, with
+        the forecasts in kWh (``forecast_error_<pct>_kwh``) last.
+        """
         row = asdict(self)
         row.pop("forecast_progression_pct")
         row.pop("tracking_progression_pct")
         forecasts = row.pop("forecast_error_pct")
+        forecasts_kwh = row.pop("forecast_error_kwh")
+        added = {name: row.pop(name) for name in _ADDED_FIELDS}
         for f, err in forecasts.items():
             row[_forecast_key(f)] = err
+        row.update(added)
+        for f, err in forecasts_kwh.items():
+            row[_forecast_key(f, "kwh")] = err
         return row
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, every field."""
         return asdict(self)
+
+
+#: Scalar fields added for issue 8; ``per_trip.csv`` keeps its earlier columns first.
+_ADDED_FIELDS: tuple[str, ...] = (
+    "offline_error_kwh",
+    "tracking_error_kwh",
+    "tracking_error_max_kwh",
+    "tracking_error_total_pct",
+    "tracking_error_max_total_pct",
+    "final_forecast_error_kwh",
+)
 
 
 def _text(value: Any) -> str:
@@ -406,6 +546,7 @@ def trip_metrics(
     last_projection = (
         float(finite_proj[-1]) if finite_proj.size else _float(trip_row.get("final_projected_kwh"))
     )
+    dev_mean_kwh, dev_max_kwh = tracking_deviation_kwh(estimated, measured)
     return TripMetrics(
         scenario=scenario,
         form=forecast_column if form is None else form,
@@ -435,6 +576,13 @@ def trip_metrics(
         tracking_progression_pct=tuple(
             error_progression(progress, estimated, measured, bins=bins).tolist()
         ),
+        offline_error_kwh=absolute_error_kwh(normative, final_kwh),
+        tracking_error_kwh=dev_mean_kwh,
+        tracking_error_max_kwh=dev_max_kwh,
+        tracking_error_total_pct=share_of_total_pct(dev_mean_kwh, final_kwh),
+        tracking_error_max_total_pct=share_of_total_pct(dev_max_kwh, final_kwh),
+        final_forecast_error_kwh=absolute_error_kwh(last_projection, final_kwh),
+        forecast_error_kwh=forecast_errors_kwh(progress, projected, final_kwh, at=at),
     )
 
 
@@ -512,6 +660,13 @@ SUMMARY_METRICS: tuple[str, ...] = (
     "mean_reliability_pct",
     "reliable_fraction",
     "measurement_error_pct",
+    "offline_error_kwh",
+    "tracking_error_kwh",
+    "tracking_error_max_kwh",
+    "tracking_error_total_pct",
+    "tracking_error_max_total_pct",
+    *(_forecast_key(f, "kwh") for f in FORECAST_FRACTIONS),
+    "final_forecast_error_kwh",
 )
 
 
@@ -558,3 +713,63 @@ def summarise(
                 row[f"{name}_min"] = float(np.min(values)) if values.size else math.nan
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+#: Columns of the per-direction table: pre-trip error, then the forecasts, in % and kWh.
+DIRECTION_METRICS: tuple[str, ...] = (
+    "offline_error_pct",
+    *(_forecast_key(f) for f in FORECAST_FRACTIONS),
+    "offline_error_kwh",
+    *(_forecast_key(f, "kwh") for f in FORECAST_FRACTIONS),
+)
+
+
+def direction_summary(
+    metrics: Iterable[TripMetrics], by: Sequence[str] = ("scenario", "form")
+) -> pd.DataFrame:
+    """Per direction (route id): pre-trip and forecast errors, mean and worst trip.
+
+    The issue-8 view of a run: is the end-of-trip forecast made at 10/25/50/75/90 % of
+    the distance better than the pre-trip (offline) estimate, in each direction? Over the
+    included trips only, as :func:`summarise`.
+
+    Parameters
+    ----------
+    metrics : iterable of TripMetrics
+        The trips.
+    by : sequence of str
+        Grouping columns before ``route_id``.
+
+    Returns
+    -------
+    DataFrame
+        One row per group, route id and statistic: columns ``by``, ``route_id``, ``stat``
+        (``mean`` or ``max``), ``n`` (included trips), then :data:`DIRECTION_METRICS`
+        (``offline_error_pct``, ``forecast_error_<pct>_pct``, the same in ``_kwh``)
+        [1, %, kWh]. Sorted by the grouping columns and route id, ``mean`` before ``max``.
+    """
+    table = metrics_frame(metrics)
+    keys = [*by, "route_id"]
+    columns = [*keys, "stat", "n", *DIRECTION_METRICS]
+    if table.empty:
+        return pd.DataFrame(columns=columns)
+    inc = table[table["included"].astype(bool)]
+    rows: list[dict[str, Any]] = []
+    for key, group in inc.groupby(keys, sort=True, dropna=False):
+        values = key if isinstance(key, tuple) else (key,)
+        for stat in ("mean", "max"):
+            row: dict[str, Any] = dict(zip(keys, values, strict=True))
+            row["stat"] = stat
+            row["n"] = len(group)
+            for name in DIRECTION_METRICS:
+                if name not in group.columns:
+                    row[name] = math.nan
+                    continue
+                v = group[name].to_numpy(dtype=np.float64, na_value=np.nan)
+                v = v[np.isfinite(v)]
+                if not v.size:
+                    row[name] = math.nan
+                else:
+                    row[name] = float(np.mean(v)) if stat == "mean" else float(np.max(v))
+            rows.append(row)
+    return pd.DataFrame(rows, columns=columns)
