@@ -2,6 +2,7 @@
 
     python benchmarks/battery_only.py [--route BT] [--buses 2] [--days 3] [--seed 8]
                                       [--faults no_drivetrain] [--rates 10,1]
+                                      [--half-shares "0,0.8,0;0.3,0.8,0.4"]
 
 Simulates the route pair (both directions) with the given faults (default: no drive-train
 columns, total battery power only), builds the base profiles from all days but the last,
@@ -37,7 +38,8 @@ def main(argv: list[str] | None = None) -> None:
         "--half-shares",
         default="",
         help="mass,battery_only,aux half-weight shares of EngineSettings (0,0,0: no bound, "
-        "as before issue 8); default: the settings' defaults",
+        "as before issue 8); several settings separated by ';' are each run on the same "
+        "simulated days; default: the settings' defaults",
     )
     args = ap.parse_args(argv)
     pair = ROUTE_PAIRS[args.route]
@@ -52,10 +54,14 @@ def main(argv: list[str] | None = None) -> None:
         faults=parse_faults(args.faults),
         vehicle_prefix="bus-",
     )
-    settings = EngineSettings()
+    all_settings = [EngineSettings()]
     if args.half_shares:
-        hm, hb, ha = (float(v) for v in args.half_shares.split(","))
-        settings = EngineSettings(mass_half_share=hm, battery_only_half_share=hb, aux_half_share=ha)
+        all_settings = []
+        for spec in args.half_shares.split(";"):
+            hm, hb, ha = (float(v) for v in spec.split(","))
+            all_settings.append(
+                EngineSettings(mass_half_share=hm, battery_only_half_share=hb, aux_half_share=ha)
+            )
     t0 = time.perf_counter()
     sim = simulate_fleet(cfg)
     tel = sim.telemetry
@@ -65,9 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"route {args.route}, faults {args.faults}, {args.buses} buses x {args.days} days "
         f"(seed {args.seed}); base profiles from the first {args.days - 1} days, "
-        f"evaluated: the last day; half shares (mass, battery only, aux) "
-        f"{settings.mass_half_share:g}, {settings.battery_only_half_share:g}, "
-        f"{settings.aux_half_share:g}; simulated in {time.perf_counter() - t0:.0f} s"
+        f"evaluated: the last day; simulated in {time.perf_counter() - t0:.0f} s"
     )
     with tempfile.TemporaryDirectory() as tmp:
         routes = Path(tmp) / "routes.toml"
@@ -75,26 +79,36 @@ def main(argv: list[str] | None = None) -> None:
             list(geoms.values()), routes, get_bus_type("18m").chassis.unladen_mass_kg, "18m"
         )
         for rate in (float(r) for r in args.rates.split(",")):
-            t1 = time.perf_counter()
-            errors, _trips = guarantee_study(
-                tel,
-                str(routes),
-                list(geoms),
-                train_until,
-                f"{tmp}/r{rate:g}.sqlite",
-                rate,
-                settings,
-            )
-            table = direction_table(errors)
-            print(f"\n{rate:g} Hz ({time.perf_counter() - t1:.0f} s): error vs measured [%]")
-            cols = ["n", "offline_pct", *[c for c in table.columns if c.startswith("forecast_")]]
-            heads = ["trips", "pre-trip", *[c.split("_")[1] + " %" for c in cols[2:]]]
-            print(f"{'direction':12s} {'stat':5s} " + " ".join(f"{h:>8s}" for h in heads))
-            for (rid, stat), row in table.iterrows():
-                vals = [f"{int(row['n']):8d}", *[f"{row[c]:8.2f}" for c in cols[1:]]]
-                print(f"{rid:12s} {stat:5s} " + " ".join(vals))
-            bad = violations(errors)
-            print("guarantee holds" if not bad else "guarantee fails: " + "; ".join(bad))
+            for k, settings in enumerate(all_settings):
+                t1 = time.perf_counter()
+                errors, _trips = guarantee_study(
+                    tel,
+                    str(routes),
+                    list(geoms),
+                    train_until,
+                    f"{tmp}/r{rate:g}_{k}.sqlite",
+                    rate,
+                    settings,
+                )
+                table = direction_table(errors)
+                print(
+                    f"\n{rate:g} Hz, half shares (mass, battery only, aux) "
+                    f"{settings.mass_half_share:g}, {settings.battery_only_half_share:g}, "
+                    f"{settings.aux_half_share:g} ({time.perf_counter() - t1:.0f} s): "
+                    "error vs measured [%]"
+                )
+                cols = [
+                    "n",
+                    "offline_pct",
+                    *[c for c in table.columns if c.startswith("forecast_")],
+                ]
+                heads = ["trips", "pre-trip", *[c.split("_")[1] + " %" for c in cols[2:]]]
+                print(f"{'direction':12s} {'stat':5s} " + " ".join(f"{h:>8s}" for h in heads))
+                for (rid, stat), row in table.iterrows():
+                    vals = [f"{int(row['n']):8d}", *[f"{row[c]:8.2f}" for c in cols[1:]]]
+                    print(f"{rid:12s} {stat:5s} " + " ".join(vals))
+                bad = violations(errors)
+                print("guarantee holds" if not bad else "guarantee fails: " + "; ".join(bad))
 
 
 if __name__ == "__main__":

@@ -4,8 +4,9 @@ Per direction, on the validation day: the mean end-of-trip forecast error at 10,
 75 and 90 % of the distance is no worse than the mean pre-trip (offline) error, and the
 worst trip's no worse than the worst pre-trip error. Cases: the issue's reproduction
 (BT, hilly, both directions, battery power only, at 10 Hz and thinned to 1 Hz) and the
-simulator's usual days (line 401 with drive-train data), where the 10 % point is still
-open (the strict xfail below). ``benchmarks/battery_only.py`` prints the same tables.
+simulator's usual days (line 401 with drive-train data, two seeds), where the 10 % point
+needed the drive-train half shares (``EngineSettings.mass_half_share``, ``aux_half_share``).
+``benchmarks/battery_only.py`` prints the same tables.
 """
 
 from __future__ import annotations
@@ -85,17 +86,39 @@ def test_battery_only_guarantee_on_bigger_days(tmp_path, faults, rate_hz):
     assert violations(errors) == [], direction_table(errors).to_string()
 
 
+@pytest.fixture(scope="module")
+def line_401_drivetrain(tmp_path_factory):
+    # make demo's days: benchmarks/battery_only.py --route 401 --faults none --buses 3
+    # --days 4 --seed 7 --rates 10
+    tmp = tmp_path_factory.mktemp("l401")
+    return _simulate("401", "none", 3, 4, 7, tmp), tmp
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="open (issue 8): with drive-train data the 10 % forecast is worse than the "
-    "pre-trip estimate on these days (401-B mean 7.6 vs 5.7 %, as before issue 8); "
-    "EngineSettings(mass_half_share=0.4, aux_half_share=0.5) meets it here but moved "
-    "make demo's scenario-1 figures the wrong way, so it is not the default",
-)
-def test_usual_days_with_drivetrain(tmp_path):
-    # benchmarks/battery_only.py --route 401 --faults none --buses 3 --days 4 --seed 7
-    case = _simulate("401", "none", 3, 4, 7, tmp_path)
+def test_usual_days_with_drivetrain(line_401_drivetrain):
+    # was a strict xfail (401-B at 10 %: mean 7.59 vs 5.70 % pre-trip, worst 23.3 vs
+    # 17.1 %): the aux gain read from the first 10 % of a trip extrapolated its compressor
+    # and HVAC cycles over the rest. The default half shares bound both corrections.
+    case, tmp = line_401_drivetrain
+    errors = _study(case, tmp, 10.0)
+    assert violations(errors) == [], direction_table(errors).to_string()
+
+
+@pytest.mark.slow
+def test_with_drivetrain_and_no_bound_the_early_forecast_is_worse(line_401_drivetrain, tmp_path):
+    # the defect as it was: both corrections trusted fully from the first sample
+    case, _tmp = line_401_drivetrain
+    errors = _study(case, tmp_path, 10.0, EngineSettings(mass_half_share=0.0, aux_half_share=0.0))
+    bad = violations(errors)
+    assert any("forecast_10_pct" in b for b in bad), direction_table(errors).to_string()
+
+
+@pytest.mark.slow
+def test_drivetrain_guarantee_on_other_days(tmp_path):
+    # another seed of line 401 (benchmarks/battery_only.py --route 401 --faults none
+    # --buses 3 --days 4 --seed 3 --rates 10): the defaults were tuned on seeds 3, 7, 11
+    # of 401 (7 also at 1 Hz), BT (seed 8) and CNS-130 with drive-train data, not on one
+    case = _simulate("401", "none", 3, 4, 3, tmp_path)
     errors = _study(case, tmp_path, 10.0)
     assert violations(errors) == [], direction_table(errors).to_string()
 

@@ -84,9 +84,14 @@ class EngineSettings:
         x^2 / (x^2 + h^2), x = the reference energy so far the filter has learned from as a
         share of the trip's; h is this value: the share at which the evidence weighs as
         much as the normative estimate. 0 trusts the filters fully (before issue 8). The
-        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz);
-        with drive-train data both are 0 by default: 0.4 / 0.5 helped the 10 % forecast
-        on line 401 but moved ``make demo``'s scenario-1 figures the wrong way [1].
+        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz).
+        With drive-train data (0.3 mass, 0.4 aux): the aux gain read from the first 10 %
+        of a trip extrapolated its compressor/HVAC cycles over the rest (line 401-B: the
+        10 % forecast 7.6 % off against 5.7 % pre-trip); tuned on the last day of 3 buses
+        x 4 days of 401 (seeds 3, 7, 11; 7 also at 1 Hz), BT (seed 8) and CNS-130-A
+        (seed 7), the values with the fewest directions whose 10 % forecast is worse than
+        the pre-trip estimate (15 -> 3; mean 10 % error 6.9 -> 5.3 %, 25 % 4.2 -> 4.0 %,
+        50-90 % within 0.08 points) [1].
     """
 
     estimator: str = "kalman"
@@ -113,9 +118,9 @@ class EngineSettings:
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
     reliability_floor_share: float = 1.0
-    mass_half_share: float = 0.0
+    mass_half_share: float = 0.3
     battery_only_half_share: float = 0.8
-    aux_half_share: float = 0.0
+    aux_half_share: float = 0.4
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
