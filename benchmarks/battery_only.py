@@ -3,6 +3,7 @@
     python benchmarks/battery_only.py [--route BT] [--buses 2] [--days 3] [--seed 8]
                                       [--faults no_drivetrain] [--rates 10,1]
                                       [--half-shares "0,0.8,0;0.3,0.8,0.4"]
+                                      [--ramps 0.05,0.15,0.05,0.3]
 
 Simulates the route pair (both directions) with the given faults (default: no drive-train
 columns, total battery power only), builds the base profiles from all days but the last,
@@ -41,7 +42,18 @@ def main(argv: list[str] | None = None) -> None:
         "as before issue 8); several settings separated by ';' are each run on the same "
         "simulated days; default: the settings' defaults",
     )
+    ap.add_argument(
+        "--ramps",
+        default="",
+        help="mass_from,mass_to,aux_from,aux_to: the drive-train evidence ramps of "
+        "EngineSettings (0,0,0,0: none, as before issue 8); default: the settings' defaults",
+    )
     args = ap.parse_args(argv)
+    ramps: dict[str, float] = {}
+    if args.ramps:
+        names = ("mass_ramp_from_share", "mass_ramp_to_share")
+        names += ("aux_ramp_from_share", "aux_ramp_to_share")
+        ramps = dict(zip(names, (float(v) for v in args.ramps.split(",")), strict=True))
     pair = ROUTE_PAIRS[args.route]
     geoms = pair.geometries()
     cfg = FleetConfig(
@@ -54,13 +66,15 @@ def main(argv: list[str] | None = None) -> None:
         faults=parse_faults(args.faults),
         vehicle_prefix="bus-",
     )
-    all_settings = [EngineSettings()]
+    all_settings = [EngineSettings(**ramps)]
     if args.half_shares:
         all_settings = []
         for spec in args.half_shares.split(";"):
             hm, hb, ha = (float(v) for v in spec.split(","))
             all_settings.append(
-                EngineSettings(mass_half_share=hm, battery_only_half_share=hb, aux_half_share=ha)
+                EngineSettings(
+                    mass_half_share=hm, battery_only_half_share=hb, aux_half_share=ha, **ramps
+                )
             )
     t0 = time.perf_counter()
     sim = simulate_fleet(cfg)
@@ -94,7 +108,10 @@ def main(argv: list[str] | None = None) -> None:
                 print(
                     f"\n{rate:g} Hz, half shares (mass, battery only, aux) "
                     f"{settings.mass_half_share:g}, {settings.battery_only_half_share:g}, "
-                    f"{settings.aux_half_share:g} ({time.perf_counter() - t1:.0f} s): "
+                    f"{settings.aux_half_share:g}, ramps (mass, aux) "
+                    f"{settings.mass_ramp_from_share:g}-{settings.mass_ramp_to_share:g}, "
+                    f"{settings.aux_ramp_from_share:g}-{settings.aux_ramp_to_share:g} "
+                    f"({time.perf_counter() - t1:.0f} s): "
                     "error vs measured [%]"
                 )
                 cols = [

@@ -5,7 +5,7 @@ Per direction, on the validation day: the mean end-of-trip forecast error at 10,
 worst trip's no worse than the worst pre-trip error. Cases: the issue's reproduction
 (BT, hilly, both directions, battery power only, at 10 Hz and thinned to 1 Hz) and the
 simulator's usual days (line 401 with drive-train data, two seeds), where the 10 % point
-needed the drive-train half shares (``EngineSettings.mass_half_share``, ``aux_half_share``).
+needed the drive-train evidence ramps (``EngineSettings.mass_ramp_from_share`` ...).
 ``benchmarks/battery_only.py`` prints the same tables.
 """
 
@@ -98,7 +98,8 @@ def line_401_drivetrain(tmp_path_factory):
 def test_usual_days_with_drivetrain(line_401_drivetrain):
     # was a strict xfail (401-B at 10 %: mean 7.59 vs 5.70 % pre-trip, worst 23.3 vs
     # 17.1 %): the aux gain read from the first 10 % of a trip extrapolated its compressor
-    # and HVAC cycles over the rest. The default half shares bound both corrections.
+    # and HVAC cycles over the rest. The corrections now wait for a minimum of evidence
+    # (EngineSettings.*_ramp_*_share).
     case, tmp = line_401_drivetrain
     errors = _study(case, tmp, 10.0)
     assert violations(errors) == [], direction_table(errors).to_string()
@@ -108,7 +109,13 @@ def test_usual_days_with_drivetrain(line_401_drivetrain):
 def test_with_drivetrain_and_no_bound_the_early_forecast_is_worse(line_401_drivetrain, tmp_path):
     # the defect as it was: both corrections trusted fully from the first sample
     case, _tmp = line_401_drivetrain
-    errors = _study(case, tmp_path, 10.0, EngineSettings(mass_half_share=0.0, aux_half_share=0.0))
+    no_ramps = EngineSettings(
+        mass_ramp_from_share=0.0,
+        mass_ramp_to_share=0.0,
+        aux_ramp_from_share=0.0,
+        aux_ramp_to_share=0.0,
+    )
+    errors = _study(case, tmp_path, 10.0, no_ramps)
     bad = violations(errors)
     assert any("forecast_10_pct" in b for b in bad), direction_table(errors).to_string()
 
@@ -116,8 +123,8 @@ def test_with_drivetrain_and_no_bound_the_early_forecast_is_worse(line_401_drive
 @pytest.mark.slow
 def test_drivetrain_guarantee_on_other_days(tmp_path):
     # another seed of line 401 (benchmarks/battery_only.py --route 401 --faults none
-    # --buses 3 --days 4 --seed 3 --rates 10): the defaults were tuned on seeds 3, 7, 11
-    # of 401 (7 also at 1 Hz), BT (seed 8) and CNS-130 with drive-train data, not on one
+    # --buses 3 --days 4 --seed 3 --rates 10): the ramps were tuned on seeds 3, 7, 11 of
+    # 401 (7 also at 1 Hz), BT (seed 8) and CNS-130-A with drive-train data, not on one
     case = _simulate("401", "none", 3, 4, 3, tmp_path)
     errors = _study(case, tmp_path, 10.0)
     assert violations(errors) == [], direction_table(errors).to_string()
@@ -128,3 +135,17 @@ def test_drivetrain_guarantee_on_other_days(tmp_path):
 def test_half_shares_are_validated(name, value):
     with pytest.raises(InputError, match=name):
         EngineSettings(**{name: value})
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi"), [(-0.1, 0.2), (0.3, 0.2), (0.1, 1.5), (float("nan"), 0.2), (0.1, 0.0)]
+)
+@pytest.mark.parametrize("name", ["mass", "aux"])
+def test_evidence_ramps_are_validated(name, lo, hi):
+    with pytest.raises(InputError, match=f"{name}_ramp_from_share"):
+        EngineSettings(**{f"{name}_ramp_from_share": lo, f"{name}_ramp_to_share": hi})
+
+
+def test_evidence_ramps_accept_a_step_and_none():
+    EngineSettings(aux_ramp_from_share=0.2, aux_ramp_to_share=0.2)
+    EngineSettings(mass_ramp_from_share=0.0, mass_ramp_to_share=0.0)

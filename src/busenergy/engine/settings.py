@@ -85,13 +85,18 @@ class EngineSettings:
         share of the trip's; h is this value: the share at which the evidence weighs as
         much as the normative estimate. 0 trusts the filters fully (before issue 8). The
         battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz).
-        With drive-train data (0.3 mass, 0.4 aux): the aux gain read from the first 10 %
-        of a trip extrapolated its compressor/HVAC cycles over the rest (line 401-B: the
-        10 % forecast 7.6 % off against 5.7 % pre-trip); tuned on the last day of 3 buses
-        x 4 days of 401 (seeds 3, 7, 11; 7 also at 1 Hz), BT (seed 8) and CNS-130-A
-        (seed 7), the values with the fewest directions whose 10 % forecast is worse than
-        the pre-trip estimate (15 -> 3; mean 10 % error 6.9 -> 5.3 %, 25 % 4.2 -> 4.0 %,
-        50-90 % within 0.08 points) [1].
+        With drive-train data both are 0: the ramps below do better there [1].
+    mass_ramp_from_share, mass_ramp_to_share, aux_ramp_from_share, aux_ramp_to_share : float
+        (issue 8) With drive-train data a correction of the remainder (mass, aux gain)
+        also waits for a minimum of evidence: its weight is multiplied by 0 up to the
+        ``*_from`` share of the trip's reference energy learned from, rising linearly to
+        1 at the ``*_to`` share (``to`` = 0: no ramp; ``from`` = ``to``: a step). Tuned
+        with ``benchmarks/battery_only.py`` on the last day of 3 buses x 4 days of line
+        401 (seeds 3, 7, 11; 7 also at 1 Hz), BT (seed 8) and CNS-130-A (seed 7) with
+        drive-train data, and on ``make demo``'s scenario 1: guarantee failures (direction,
+        point, mean or worst trip worse than pre-trip) 15 -> 4, mean 10 % forecast error
+        6.9 -> 5.2 %, 25 % 4.2 -> 4.0 %, 50-90 % unchanged; make demo's scenario 1 no
+        worse anywhere [1].
     """
 
     estimator: str = "kalman"
@@ -118,9 +123,13 @@ class EngineSettings:
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
     reliability_floor_share: float = 1.0
-    mass_half_share: float = 0.3
+    mass_half_share: float = 0.0
     battery_only_half_share: float = 0.8
-    aux_half_share: float = 0.4
+    aux_half_share: float = 0.0
+    mass_ramp_from_share: float = 0.05
+    mass_ramp_to_share: float = 0.15
+    aux_ramp_from_share: float = 0.05
+    aux_ramp_to_share: float = 0.3
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -165,6 +174,14 @@ class EngineSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise InputError(f"engine setting {name} must be finite and >= 0, got {value}")
+        for name in ("mass", "aux"):
+            lo = getattr(self, f"{name}_ramp_from_share")
+            hi = getattr(self, f"{name}_ramp_to_share")
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 1.0):
+                raise InputError(
+                    f"engine settings {name}_ramp_from_share and {name}_ramp_to_share must "
+                    f"satisfy 0 <= from <= to <= 1, got {lo} and {hi}"
+                )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
 

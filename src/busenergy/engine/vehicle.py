@@ -294,6 +294,10 @@ class VehicleEngine:
         self._mass_half = settings.mass_half_share
         self._battery_half = settings.battery_only_half_share
         self._aux_half = settings.aux_half_share
+        self._mass_ramp_from = settings.mass_ramp_from_share
+        self._mass_ramp_to = settings.mass_ramp_to_share
+        self._aux_ramp_from = settings.aux_ramp_from_share
+        self._aux_ramp_to = settings.aux_ramp_to_share
         self._check_after = settings.check_after_samples
         self._limit_pct = settings.error_limit_pct
         self._limit_frac = settings.error_limit_pct * 0.01
@@ -489,19 +493,41 @@ class VehicleEngine:
         # the trip-to-trip spread of the ratio (5-10 %): w = x^2 / (x^2 + h^2). The
         # settings' *_half_share values hold h (0: trust the filters fully, as before).
         # The mass weight uses psi_seen, the largest psi the filter has learned from.
+        # (our call, issue 8) With drive-train data a correction also waits for a minimum
+        # of evidence: its weight is further multiplied by a ramp, 0 up to the share
+        # *_ramp_from_share of the trip's reference, rising linearly to 1 at
+        # *_ramp_to_share. The first few % of a trip are a handful of stops and compressor
+        # or HVAC cycles: the filters follow y / psi closely ("trust the measurement"), and
+        # the ratio over so little of the trip says little about the rest (line 401-B: the
+        # 10 % forecast 7.6 % off against 5.7 % pre-trip), while from about a third of the
+        # trip on trusting the filters fully is best (``benchmarks/battery_only.py``).
         m_rem = m
         h = self._mass_half if drivetrain else self._battery_half
-        if h > 0.0 and trip.psi_tot > 0.0:
-            x = trip.psi_seen / trip.psi_tot
-            x *= x
+        ramp_to = self._mass_ramp_to if drivetrain else 0.0
+        if trip.psi_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
+            share = trip.psi_seen / trip.psi_tot
+            w = 1.0
+            if h > 0.0:
+                x = share * share
+                w = x / (x + h * h)
+            if ramp_to > 0.0 and share < ramp_to:
+                a = self._mass_ramp_from
+                w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
             m0 = trip.mass0_kg
-            m_rem = m0 + x / (x + h * h) * (m - m0)
+            m_rem = m0 + w * (m - m0)
         n_rem = n
         h = self._aux_half
-        if h > 0.0 and aux_tot > 0.0:
-            x = psi_a / aux_tot
-            x *= x
-            n_rem = 1.0 + x / (x + h * h) * (n - 1.0)
+        ramp_to = self._aux_ramp_to if drivetrain else 0.0
+        if aux_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
+            share = psi_a / aux_tot
+            w = 1.0
+            if h > 0.0:
+                x = share * share
+                w = x / (x + h * h)
+            if ramp_to > 0.0 and share < ramp_to:
+                a = self._aux_ramp_from
+                w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
+            n_rem = 1.0 + w * (n - 1.0)
         remainder_kwh = meas + m_rem * (trip.psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
         projected = remainder_kwh if self._use_remainder else source_kwh
         trip.last_projected_kwh = projected
