@@ -3,7 +3,7 @@
     python benchmarks/battery_only.py [--route BT] [--buses 2] [--days 3] [--seed 8]
                                       [--faults no_drivetrain] [--rates 10,1]
                                       [--half-shares "0,0.8,0;0.3,0.8,0.4"]
-                                      [--ramps 0.05,0.15,0.05,0.3]
+                                      [--ramps 0.05,0.15,0.1,0.2]
 
 Simulates the route pair (both directions) with the given faults (default: no drive-train
 columns, total battery power only), builds the base profiles from all days but the last,

@@ -93,10 +93,11 @@ class EngineSettings:
         1 at the ``*_to`` share (``to`` = 0: no ramp; ``from`` = ``to``: a step). Tuned
         with ``benchmarks/battery_only.py`` on the last day of 3 buses x 4 days of line
         401 (seeds 3, 7, 11; 7 also at 1 Hz), BT (seed 8) and CNS-130-A (seed 7) with
-        drive-train data, and on ``make demo``'s scenario 1: guarantee failures (direction,
-        point, mean or worst trip worse than pre-trip) 15 -> 4, mean 10 % forecast error
-        6.9 -> 5.2 %, 25 % 4.2 -> 4.0 %, 50-90 % unchanged; make demo's scenario 1 no
-        worse anywhere [1].
+        drive-train data, and on ``make demo``'s scenario 1 (mass 0.05-0.15, aux 0.1-0.2):
+        guarantee failures (direction, point, mean or worst trip worse than pre-trip)
+        15 -> 5, mean 10 % forecast error 6.9 -> 5.1 %, 25-90 % unchanged (the corrections
+        are fully trusted there); make demo's figures no worse. Aux 0.05-0.3 gave 4
+        failures but make demo's scenario 2 at 25 % 4.61 -> 4.64 % [1].
     """
 
     estimator: str = "kalman"
@@ -128,8 +129,8 @@ class EngineSettings:
     aux_half_share: float = 0.0
     mass_ramp_from_share: float = 0.05
     mass_ramp_to_share: float = 0.15
-    aux_ramp_from_share: float = 0.05
-    aux_ramp_to_share: float = 0.3
+    aux_ramp_from_share: float = 0.1
+    aux_ramp_to_share: float = 0.2
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
