@@ -499,7 +499,7 @@ class VehicleEngine:
         # *_ramp_to_share. The first few % of a trip are a handful of stops and compressor
         # or HVAC cycles: the filters follow y / psi closely ("trust the measurement"), and
         # the ratio over so little of the trip says little about the rest (line 401-B: the
-        # 10 % forecast 7.6 % off against 5.7 % pre-trip), while from about a third of the
+        # 10 % forecast 7.6 % off against 5.7 % pre-trip), while from about a fifth of the
         # trip on trusting the filters fully is best (``benchmarks/battery_only.py``).
         m_rem = m
         h = self._mass_half if drivetrain else self._battery_half
