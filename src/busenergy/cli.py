@@ -618,7 +618,13 @@ def evaluate_cmd(
 
         from busenergy.engine import EngineSettings, build_profile, replay
         from busenergy.engine.replay import ENGINES
-        from busenergy.evaluate import run_evaluation, split_days, summary_table, write_report
+        from busenergy.evaluate import (
+            direction_tables,
+            run_evaluation,
+            split_days,
+            summary_table,
+            write_report,
+        )
         from busenergy.evaluate.scenarios import EngineApi
         from busenergy.routes import load_routes
         from busenergy.store import open_store
@@ -643,6 +649,8 @@ def evaluate_cmd(
         )
         path = write_report(result, out_dir)
         out.print(summary_table(result))
+        for table in direction_tables(result):
+            out.print(table)
         out.print(f"report: {path}")
 
 

@@ -73,15 +73,31 @@ class EngineSettings:
         Instantaneous error limit of the checks (PER-1) [%].
     reliability_limit_pct : float
         Reliability below this fails the reliability check (PER-4) [%].
+    reliability_floor_share : float
+        (issue 8) The reliability's error divides by max(|energy so far|, this share of
+        the trip's normative energy), so it stays meaningful where energy so far is near
+        zero (``busenergy.engine.vehicle.reliability_error_pct``); 0 gives SYSTEM.md 7's
+        error relative to energy so far [1].
     mass_half_share, battery_only_half_share, aux_half_share : float
         (issue 8) The remainder's corrections (mass with drive-train data, mass on battery
         power alone, aux gain) move it away from the normative remainder with weight
         x^2 / (x^2 + h^2), x = the reference energy so far the filter has learned from as a
         share of the trip's; h is this value: the share at which the evidence weighs as
         much as the normative estimate. 0 trusts the filters fully (before issue 8). The
-        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz);
-        with drive-train data both are 0 by default: 0.4 / 0.5 helped the 10 % forecast
-        on line 401 but moved ``make demo``'s scenario-1 figures the wrong way [1].
+        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz).
+        With drive-train data both are 0: the ramps below do better there [1].
+    mass_ramp_from_share, mass_ramp_to_share, aux_ramp_from_share, aux_ramp_to_share : float
+        (issue 8) With drive-train data a correction of the remainder (mass, aux gain)
+        also waits for a minimum of evidence: its weight is multiplied by 0 up to the
+        ``*_from`` share of the trip's reference energy learned from, rising linearly to
+        1 at the ``*_to`` share (``to`` = 0: no ramp; ``from`` = ``to``: a step). Tuned
+        with ``benchmarks/battery_only.py`` on the last day of 3 buses x 4 days of line
+        401 (seeds 3, 7, 11; 7 also at 1 Hz), BT (seed 8) and CNS-130-A (seed 7) with
+        drive-train data, and on ``make demo``'s scenario 1 (mass 0.05-0.15, aux 0.1-0.2):
+        guarantee failures (direction, point, mean or worst trip worse than pre-trip)
+        15 -> 5, mean 10 % forecast error 6.9 -> 5.1 %, 25-90 % unchanged (the corrections
+        are fully trusted there); make demo's figures no worse. Aux 0.05-0.3 gave 4
+        failures but make demo's scenario 2 at 25 % 4.61 -> 4.64 % [1].
     """
 
     estimator: str = "kalman"
@@ -107,9 +123,14 @@ class EngineSettings:
     check_after_samples: int = 10
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
+    reliability_floor_share: float = 1.0
     mass_half_share: float = 0.0
     battery_only_half_share: float = 0.8
     aux_half_share: float = 0.0
+    mass_ramp_from_share: float = 0.05
+    mass_ramp_to_share: float = 0.15
+    aux_ramp_from_share: float = 0.1
+    aux_ramp_to_share: float = 0.2
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -145,10 +166,23 @@ class EngineSettings:
             raise InputError("stand_speed_m_s must be below move_speed_m_s")
         if self.update_history_trips < 0:
             raise InputError("update_history_trips must be >= 0")
-        for name in ("mass_half_share", "battery_only_half_share", "aux_half_share"):
+        for name in (
+            "mass_half_share",
+            "battery_only_half_share",
+            "aux_half_share",
+            "reliability_floor_share",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise InputError(f"engine setting {name} must be finite and >= 0, got {value}")
+        for name in ("mass", "aux"):
+            lo = getattr(self, f"{name}_ramp_from_share")
+            hi = getattr(self, f"{name}_ramp_to_share")
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 1.0):
+                raise InputError(
+                    f"engine settings {name}_ramp_from_share and {name}_ramp_to_share must "
+                    f"satisfy 0 <= from <= to <= 1, got {lo} and {hi}"
+                )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
 

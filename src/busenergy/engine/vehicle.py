@@ -57,6 +57,45 @@ _ALWAYS = ck.ESTIMATION_ACTIVE
 _ERRORS_OK = ck.DRIVE_OK | ck.AUX_OK | ck.TOTAL_OK
 
 
+def reliability_error_pct(
+    estimated_kwh: float,
+    measured_kwh: float,
+    floor_kwh: float,
+    bridged_kwh: float = 0.0,
+) -> float:
+    """The error the reliability is computed from (our call, issue 8) [%].
+
+    |estimated - measured| / max(|measured|, floor) * 100, plus the energy bridged over
+    gaps over the same denominator (it is the model's, not a measurement). SYSTEM.md 7's
+    error divides by the energy so far, which says nothing where that is near zero or
+    negative (a regenerating downhill: 0.05 kWh off reads as 100 %). The floor is
+    ``EngineSettings.reliability_floor_share`` times the trip's expected (normative)
+    energy: until the energy so far reaches it, the deviation is read as a share of what
+    the trip is expected to need - the unit its forecast is judged in - and from there on
+    it is the source's error. A denominator of at most 1e-6 kWh gives 0.
+
+    Parameters
+    ----------
+    estimated_kwh : float
+        The model's energy since trip start [kWh].
+    measured_kwh : float
+        Measured energy since trip start [kWh].
+    floor_kwh : float
+        Smallest denominator [kWh].
+    bridged_kwh : float
+        Energy estimated over gaps so far, >= 0 [kWh].
+    """
+    d = measured_kwh if measured_kwh >= 0.0 else -measured_kwh
+    if d < floor_kwh:
+        d = floor_kwh
+    if not d > 1e-6:
+        return 0.0
+    a = estimated_kwh - measured_kwh
+    if a < 0.0:
+        a = -a
+    return (a + bridged_kwh) / d * 100.0
+
+
 def reliability_pct(error_pct: float) -> float:
     """Reliability of SYSTEM.md 7: 100 - 5 |error| within 20 %, else 0 [%].
 
@@ -330,10 +369,15 @@ class VehicleEngine:
         self._mass_half = settings.mass_half_share
         self._battery_half = settings.battery_only_half_share
         self._aux_half = settings.aux_half_share
+        self._mass_ramp_from = settings.mass_ramp_from_share
+        self._mass_ramp_to = settings.mass_ramp_to_share
+        self._aux_ramp_from = settings.aux_ramp_from_share
+        self._aux_ramp_to = settings.aux_ramp_to_share
         self._check_after = settings.check_after_samples
         self._limit_pct = settings.error_limit_pct
         self._limit_frac = settings.error_limit_pct * 0.01
         self._rel_limit = settings.reliability_limit_pct
+        self._rel_floor = settings.reliability_floor_share
         self._scheduled = "\0"  # no route_id seen yet
         self.trip: _Trip | None = None
         self.completed: list[TripSummary] = []
@@ -524,29 +568,62 @@ class VehicleEngine:
         # the trip-to-trip spread of the ratio (5-10 %): w = x^2 / (x^2 + h^2). The
         # settings' *_half_share values hold h (0: trust the filters fully, as before).
         # The mass weight uses psi_seen, the largest psi the filter has learned from.
+        # (our call, issue 8) With drive-train data a correction also waits for a minimum
+        # of evidence: its weight is further multiplied by a ramp, 0 up to the share
+        # *_ramp_from_share of the trip's reference, rising linearly to 1 at
+        # *_ramp_to_share. The first few % of a trip are a handful of stops and compressor
+        # or HVAC cycles: the filters follow y / psi closely ("trust the measurement"), and
+        # the ratio over so little of the trip says little about the rest (line 401-B: the
+        # 10 % forecast 7.6 % off against 5.7 % pre-trip), while from about a fifth of the
+        # trip on trusting the filters fully is best (``benchmarks/battery_only.py``).
         m_rem = m
         h = self._mass_half if drivetrain else self._battery_half
-        if h > 0.0 and trip.psi_tot > 0.0:
-            x = trip.psi_seen / trip.psi_tot
-            x *= x
+        ramp_to = self._mass_ramp_to if drivetrain else 0.0
+        if trip.psi_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
+            share = trip.psi_seen / trip.psi_tot
+            w = 1.0
+            if h > 0.0:
+                x = share * share
+                w = x / (x + h * h)
+            if ramp_to > 0.0 and share < ramp_to:
+                a = self._mass_ramp_from
+                w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
             m0 = trip.mass0_kg
-            m_rem = m0 + x / (x + h * h) * (m - m0)
+            m_rem = m0 + w * (m - m0)
         n_rem = n
         h = self._aux_half
-        if h > 0.0 and aux_tot > 0.0:
-            x = psi_a / aux_tot
-            x *= x
-            n_rem = 1.0 + x / (x + h * h) * (n - 1.0)
+        ramp_to = self._aux_ramp_to if drivetrain else 0.0
+        if aux_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
+            share = psi_a / aux_tot
+            w = 1.0
+            if h > 0.0:
+                x = share * share
+                w = x / (x + h * h)
+            if ramp_to > 0.0 and share < ramp_to:
+                a = self._aux_ramp_from
+                w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
+            n_rem = 1.0 + w * (n - 1.0)
         remainder_kwh = meas + m_rem * (trip.psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
         projected = remainder_kwh if self._use_remainder else source_kwh
         trip.last_projected_kwh = projected
         # --- error, reliability (SYSTEM.md 7) and checks (SYSTEM.md 9)
         err = (est - meas) / meas * 100.0 if meas > 1e-6 else 0.0
         a = err if err >= 0.0 else -err
-        # (our call) energy bridged over gaps is the model's, not a measurement: the error
-        # could be larger by its share, so the reliability counts it as error
+        # the reliability's error: reliability_error_pct inlined. (our call, issue 8) the
+        # denominator is max(|energy so far|, floor share * |normative|), meaningful where
+        # the energy so far is near zero; (our call) energy bridged over gaps is the
+        # model's, not a measurement: the error could be larger by its share, so the
+        # reliability counts it as error
         bridged_j = trip.bridged_j
-        a_rel = a + bridged_j / eb * 100.0 if bridged_j > 0.0 and eb > 0.0 else a
+        normative = trip.normative_kwh
+        den = meas if meas >= 0.0 else -meas
+        floor_kwh = self._rel_floor * (normative if normative >= 0.0 else -normative)
+        if den < floor_kwh:
+            den = floor_kwh
+        if den > 1e-6:
+            a_rel = (abs(est - meas) + bridged_j * INV_J_PER_KWH) / den * 100.0
+        else:
+            a_rel = 0.0
         # reliability_pct inlined (NaN -> 0)
         rel = 0.0 if not a_rel <= 20.0 else (100.0 if a_rel < 1.0 else 100.0 - 5.0 * a_rel)
         mask = trip.checks
@@ -580,7 +657,6 @@ class VehicleEngine:
                 mask |= ck.AUX_OK
         if rel > self._rel_limit:
             mask |= ck.RELIABILITY_OK
-        normative = trip.normative_kwh
         return Prediction(
             cl.time_s,
             self.vehicle_id,
