@@ -230,12 +230,21 @@ def test_1hz(clean_day, power_sampling, settings):
     _assert_same(table, routes, store, settings, chunks=3)
 
 
-def test_battery_only(tmp_path):
+@pytest.mark.parametrize(
+    "settings",
+    [
+        EngineSettings(),
+        # the ramps apply with drive-train data only; floor 0 is SYSTEM.md 7's error
+        EngineSettings(reliability_floor_share=0.0, mass_ramp_to_share=0.5),
+    ],
+    ids=["default", "floor0-ramp-ignored"],
+)
+def test_battery_only(tmp_path, settings):
     tel, routes = _simulate(tmp_path, "no_drivetrain", seed=8)
     table = _table(tel)
     assert not table.has_drivetrain
     store = _base_store(table, routes)
-    trips, _, _ = _assert_same(table, routes, store, EngineSettings())
+    trips, _, _ = _assert_same(table, routes, store, settings)
     assert all("battery_only" in t.flags for t in trips)
 
 
@@ -257,6 +266,72 @@ def test_bad_input(bad_day, settings):
     for name in ("gps_held", "heading_held", "distance_integrated", "gaps", "high_rate"):
         assert c[name] > 0, name  # the case exercises these repairs
     assert c["unknown_route_switches"] > 0
+
+
+NO_RAMPS = {
+    "mass_ramp_from_share": 0.0,
+    "mass_ramp_to_share": 0.0,
+    "aux_ramp_from_share": 0.0,
+    "aux_ramp_to_share": 0.0,
+}
+#: issue 8's settings: the reliability's floor share 0 / 0.3 / 1 and the evidence ramps
+#: on (default), off, as steps, and combined with the half-share weights
+ISSUE8_SETTINGS = {
+    "floor0-noramps": EngineSettings(reliability_floor_share=0.0, **NO_RAMPS),  # type: ignore[arg-type]
+    "floor0.3-ramps": EngineSettings(reliability_floor_share=0.3),
+    "floor1-noramps": EngineSettings(reliability_floor_share=1.0, **NO_RAMPS),  # type: ignore[arg-type]
+    "floor1-late-ramps": EngineSettings(
+        mass_ramp_from_share=0.2,
+        mass_ramp_to_share=0.6,
+        aux_ramp_from_share=0.0,
+        aux_ramp_to_share=0.5,
+    ),
+    "floor0.3-steps-halves": EngineSettings(
+        reliability_floor_share=0.3,
+        mass_ramp_from_share=0.3,
+        mass_ramp_to_share=0.3,
+        aux_ramp_from_share=0.0,
+        aux_ramp_to_share=0.3,
+        mass_half_share=0.3,
+        aux_half_share=0.4,
+        estimator="rls",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(ISSUE8_SETTINGS))
+def test_issue8_settings(bad_day, name):
+    tel, routes, store = bad_day
+    table = _table(tel)
+    _, _, c = _assert_same(table, routes, store, ISSUE8_SETTINGS[name], chunks=2)
+    assert c["gaps"] > 0  # bridged energy enters the reliability's error
+
+
+def _batch_predictions(table, routes, store, settings) -> pd.DataFrame:
+    fleet = BatchFleet(routes, copy.deepcopy(store), settings, table.has_drivetrain)
+    batches: list[pa.RecordBatch] = []
+    fleet.feed(table, on_batch=batches.append)
+    fleet.finish()
+    return pa.Table.from_batches(batches).to_pandas()
+
+
+def test_issue8_settings_change_the_kernel_output(clean_day, clean_store):
+    # each of the new settings reaches the kernel: the variants above test something
+    tel, routes = clean_day
+    table = _table(tel)
+    base = EngineSettings(learning=False)
+    p0 = _batch_predictions(table, routes, clean_store, base)
+    for change, column in (
+        ({"reliability_floor_share": 0.0}, "reliability"),
+        ({"reliability_floor_share": 0.3}, "reliability"),
+        # the mass filter waits for mass_update_after_m: a later ramp than the default
+        ({"mass_ramp_to_share": 0.6, "mass_ramp_from_share": 0.2}, "remainder_kwh"),
+        ({"mass_ramp_to_share": 0.3, "mass_ramp_from_share": 0.3}, "remainder_kwh"),
+        ({"aux_ramp_to_share": 0.0, "aux_ramp_from_share": 0.0}, "remainder_kwh"),
+    ):
+        p1 = _batch_predictions(table, routes, clean_store, replace(base, **change))
+        assert len(p1) == len(p0)
+        assert not np.allclose(p1[column], p0[column], rtol=TOL, atol=TOL), change
 
 
 def test_unsorted_input_and_bad_times(bad_day):

@@ -245,8 +245,13 @@ F_SIZE = F_END + 30
     P_A1,
     P_A2,
     P_A3,
-) = range(25)
-PF_SIZE = 25
+    P_REL_FLOOR,
+    P_MASS_RAMP_FROM,
+    P_MASS_RAMP_TO,
+    P_AUX_RAMP_FROM,
+    P_AUX_RAMP_TO,
+) = range(30)
+PF_SIZE = 30
 (
     PI_DRIVETRAIN,
     PI_INTERVAL_MEAN,
@@ -863,33 +868,57 @@ def _estimate(  # type: ignore[no-untyped-def]
         pace = 0.5
     if progress < 1.0:
         pace = 1.0 + (pace - 1.0) * progress
+    # the remainder's corrections: half-share weight times the evidence ramp (issue 8)
     m_rem = m
     h = pf[P_MASS_HALF] if drivetrain else pf[P_BATTERY_HALF]
-    if h > 0.0 and psi_tot > 0.0:
-        x = fs[F_PSI_SEEN] / psi_tot
-        x *= x
+    ramp_to = pf[P_MASS_RAMP_TO] if drivetrain else 0.0
+    if psi_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
+        share = fs[F_PSI_SEEN] / psi_tot
+        w = 1.0
+        if h > 0.0:
+            x = share * share
+            w = x / (x + h * h)
+        if ramp_to > 0.0 and share < ramp_to:
+            a = pf[P_MASS_RAMP_FROM]
+            w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
         m0 = fs[F_MASS0]
-        m_rem = m0 + x / (x + h * h) * (m - m0)
+        m_rem = m0 + w * (m - m0)
     n_rem = n
     h = pf[P_AUX_HALF]
-    if h > 0.0 and aux_tot > 0.0:
-        x = psi_a / aux_tot
-        x *= x
-        n_rem = 1.0 + x / (x + h * h) * (n - 1.0)
+    ramp_to = pf[P_AUX_RAMP_TO] if drivetrain else 0.0
+    if aux_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
+        share = psi_a / aux_tot
+        w = 1.0
+        if h > 0.0:
+            x = share * share
+            w = x / (x + h * h)
+        if ramp_to > 0.0 and share < ramp_to:
+            a = pf[P_AUX_RAMP_FROM]
+            w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
+        n_rem = 1.0 + w * (n - 1.0)
     remainder_kwh = meas + m_rem * (psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
     projected = remainder_kwh if pi[PI_REMAINDER] else source_kwh
     fs[F_LAST_PROJ] = projected
     err = (est - meas) / meas * 100.0 if meas > 1e-6 else 0.0
     a = err if err >= 0.0 else -err
+    # the reliability's error (issue 8): vehicle.reliability_error_pct, denominator
+    # max(|energy so far|, floor share * |normative|), bridged energy counted as error
     bridged_j = fs[F_BR_J]
-    a_rel = a + bridged_j / eb * 100.0 if bridged_j > 0.0 and eb > 0.0 else a
+    normative = fs[F_NORM]
+    den = meas if meas >= 0.0 else -meas
+    floor_kwh = pf[P_REL_FLOOR] * (normative if normative >= 0.0 else -normative)
+    if den < floor_kwh:
+        den = floor_kwh
+    if den > 1e-6:
+        a_rel = (abs(est - meas) + bridged_j * INV_J_PER_KWH) / den * 100.0
+    else:
+        a_rel = 0.0
     rel = reliability(a_rel)
     mask = check_bits(
         st[S_CHECKS], projected, est, meas, m, n, st[S_POWER_OK] != 0, n_s, dt, fs[F_TYP_DT],
         st[S_REPAIRED] != 0, pi[PI_CHECK_AFTER], a, pf[P_LIMIT_PCT], pf[P_LIMIT_FRAC],
         est_drive, y_drive, est_aux, y_aux, rel, pf[P_REL_LIMIT],
     )  # fmt: skip
-    normative = fs[F_NORM]
     j = out0 + st[S_OUT_N]
     st[S_OUT_N] += 1
     out[0, j] = fs[F_TIME]

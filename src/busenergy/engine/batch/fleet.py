@@ -96,6 +96,11 @@ def _params(settings: EngineSettings, has_drivetrain: bool) -> tuple[np.ndarray,
     pf[kn.P_LIMIT_PCT] = s.error_limit_pct
     pf[kn.P_LIMIT_FRAC] = s.error_limit_pct * 0.01
     pf[kn.P_REL_LIMIT] = s.reliability_limit_pct
+    pf[kn.P_REL_FLOOR] = s.reliability_floor_share
+    pf[kn.P_MASS_RAMP_FROM] = s.mass_ramp_from_share
+    pf[kn.P_MASS_RAMP_TO] = s.mass_ramp_to_share
+    pf[kn.P_AUX_RAMP_FROM] = s.aux_ramp_from_share
+    pf[kn.P_AUX_RAMP_TO] = s.aux_ramp_to_share
     pf[kn.P_MAX_GAP] = s.max_gap_s
     pf[kn.P_DRIVE_P0] = spec.drive_p0
     pf[kn.P_AUX_P0] = spec.aux_p0
