@@ -14,7 +14,7 @@ import copy
 import math
 import subprocess
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ import pytest
 
 from busenergy.engine import EngineSettings, build_profile, replay
 from busenergy.engine.batch import BatchFleet, unsupported
+from busenergy.engine.batch.fleet import HONOURED_SETTINGS
 from busenergy.engine.fleet import Fleet
 from busenergy.evaluate.rates import change_rate
 from busenergy.records import PREDICTION_COLUMNS, Prediction
@@ -197,6 +198,15 @@ def test_import_does_not_load_numba():
 def test_every_setting_is_supported():
     for est in ("kalman", "rls", "nlms", "lms"):
         assert unsupported(EngineSettings(estimator=est)) is None
+    # every field is honoured by name; a new one (here a made-up subclass) is named
+    assert set(EngineSettings.__dataclass_fields__) == HONOURED_SETTINGS
+
+    @dataclass(frozen=True)
+    class Later(EngineSettings):
+        new_knob_share: float = 0.0
+
+    why = unsupported(Later())
+    assert why is not None and "new_knob_share" in why
 
 
 def test_10hz_two_buses_learning_on(clean_day, clean_store):

@@ -61,11 +61,32 @@ RECORDER_START = 4096
 _COUNTER_NAMES = tuple(f.name for f in CleaningCounters.__dataclass_fields__.values())
 
 
+#: The EngineSettings fields the kernel (``_params``) and this module honour. A field
+#: added to EngineSettings and not listed here makes :func:`unsupported` name it, so the
+#: batch path falls back to the per-sample engine instead of ignoring it.
+HONOURED_SETTINGS = frozenset(
+    (
+        "estimator projection learning update_history_trips mass_update_after_m nominal_dt_s "
+        "gap_s gap_factor power_sampling max_gap_s abandon_distance_factor "
+        "abandon_distance_margin_m abandon_time_factor abandon_time_margin_s "
+        "unprofiled_max_distance_m unprofiled_max_duration_s stand_speed_m_s move_speed_m_s "
+        "record_step_m record_every_s check_after_samples error_limit_pct "
+        "reliability_limit_pct reliability_floor_share mass_half_share "
+        "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
+        "aux_ramp_from_share aux_ramp_to_share"
+    ).split()
+)
+
+
 def unsupported(settings: EngineSettings) -> str | None:
     """Why the kernel cannot run these settings (then use the per-sample engine), or None.
 
-    Every EngineSettings field is honoured today; this is the one place to say otherwise.
+    Every EngineSettings field listed in :data:`HONOURED_SETTINGS` is honoured; a field
+    not listed there, or an estimator without a compiled stepper, is the reason given.
     """
+    unknown = sorted(f for f in settings.__dataclass_fields__ if f not in HONOURED_SETTINGS)
+    if unknown:
+        return f"engine setting(s) {', '.join(unknown)} not reproduced by the kernel"
     spec = get_estimator(settings.estimator)
     if not isinstance(spec.drive_params, KalmanParams | RlsParams | GradientParams):
         return f"estimator {settings.estimator!r} has no compiled stepper"
