@@ -18,7 +18,6 @@ from rich.table import Table
 
 from busenergy.console import UsageFailure, err, out
 from busenergy.console import errors as _errors
-from busenergy.console import read_files as _read
 
 app = typer.Typer(
     add_completion=False,
@@ -83,6 +82,23 @@ def _progress(label: str) -> tuple[Progress, Callable[[int, int], None]]:
     return bar, update
 
 
+def _open(files: list[Path]) -> Any:
+    """Open telemetry files as a stream (headers checked, CSV parsed once, with progress)."""
+    from busenergy.telemetry.stream import open_telemetry
+
+    if not files:
+        raise UsageFailure("no telemetry files given")
+    bar, update = _progress("reading CSV [B]")
+    with bar:
+        return open_telemetry(files, progress=update)
+
+
+def _print_read_report(stream: Any) -> None:
+    """The reader's report of the last pass over the files, on stderr."""
+    for line in stream.report.to_lines():
+        err.print(f"  {line}", markup=False, highlight=False)
+
+
 def _print_table(table: Table) -> None:
     """Print a table whole: when stdout is not a terminal (a pipe, a log file) rich would
     squeeze it into 80 columns and cut every cell to "comp…"; print it at its natural width."""
@@ -138,17 +154,22 @@ def profile_build(
         route_set = load_routes(routes)
         route_set.get(route)
         # the store is opened before the (long) read, so that a bad store fails at once
-        with open_store(store) as st:
-            table = _read(files)
-            result = build_profile(
-                table,
-                route_set,
-                route,
-                st,
-                grid_step_m=grid_step_m,
-                provenance={"files": [str(f) for f in files]},
-                settings=EngineSettings(power_sampling=power_sampling),
-            )
+        with open_store(store) as st, _open(files) as source:
+            bar, update = _progress("cutting trips")
+            try:
+                with bar:
+                    result = build_profile(
+                        source,
+                        route_set,
+                        route,
+                        st,
+                        grid_step_m=grid_step_m,
+                        provenance={"files": [str(f) for f in files]},
+                        settings=EngineSettings(power_sampling=power_sampling),
+                        progress=update,
+                    )
+            finally:
+                _print_read_report(source)
         prof = result.profile
         out.print(
             f"built base profile of route {route} from {prof.trip_count} trips "
@@ -261,7 +282,9 @@ def replay_cmd(
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
         from busenergy.engine import EngineSettings, replay
-        from busenergy.output import PredictionCsvWriter
+        from busenergy.engine.learning import ALREADY_STORED
+        from busenergy.engine.replay import trips_frame
+        from busenergy.output import TripsCsvWriter, prediction_writer
         from busenergy.routes import load_routes
         from busenergy.store import open_store
 
@@ -276,69 +299,59 @@ def replay_cmd(
         _check_output("--out", out_path)
         _check_output("--trips", trips)
         # the store is opened before the (long) read, so that a bad store fails at once
-        with open_store(store) as st:
-            table = _read(files)
-            with PredictionCsvWriter(out_path) as writer:
+        with open_store(store) as st, _open(files) as source:
+            with (
+                prediction_writer(out_path) as writer,
+                TripsCsvWriter(trips, skipped_flag=ALREADY_STORED) as trip_rows,
+            ):
                 bar, update = _progress("replay")
                 with bar:
                     result = replay(
-                        table,
+                        source,
                         route_set,
                         st,
                         settings,
                         progress=update,
                         on_rows=writer.write,
                         keep_predictions=False,
+                        on_trips=trip_rows.write,
+                        keep_trips=False,
                     )
+            _print_read_report(source)
         n_rows = writer.rows
-        if trips is not None:
-            _write_frame(result.trips, trips)
         for problem in result.problems:
             err.print(f"  warning: {problem}", markup=False, highlight=False)
-        _print_trips(result.trips)
+        _print_trips(trips_frame(list(trip_rows.last)), trip_rows.count)
         flagged = {
             k: v for k, v in result.counters.items() if v and k not in ("samples", "accepted")
         }
         out.print(
             f"{result.counters.get('samples', 0):,} samples, {n_rows:,} prediction rows, "
-            f"{len(result.trips)} trips -> {out_path}"
+            f"{trip_rows.count} trips -> {out_path}"
         )
         if flagged:
             out.print("cleaning: " + ", ".join(f"{k}={v:,}" for k, v in flagged.items()))
-        _print_skipped(result.trips, store)
+        _print_skipped(trip_rows, store)
 
 
 def _print_skipped(trips: Any, store: str) -> None:
     """Say which trips the store already held (issue 7 (8): running twice is safe)."""
-    from busenergy.engine.learning import ALREADY_STORED
-
-    if trips.empty:
+    if not trips.skipped:
         return
-    seen = trips[trips["flags"].str.split(";").apply(lambda f: ALREADY_STORED in f)]
-    if seen.empty:
-        return
-    first, last = seen["start_time"].min(), seen["start_time"].max()
+    first, last = trips.skipped_first_s, trips.skipped_last_s
     out.print(
-        f"skipped {len(seen)} of {len(trips)} trips already in {store} (same vehicle and "
-        f"departure time, departures {first:.1f}..{last:.1f} s): not stored or learned "
+        f"skipped {trips.skipped} of {trips.count} trips already in {store} (same vehicle "
+        f"and departure time, departures {first:.1f}..{last:.1f} s): not stored or learned "
         "from again"
     )
 
 
-def _write_frame(frame: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        frame.to_csv(tmp, index=False)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _print_trips(trips: Any, limit: int = 20) -> None:
+def _print_trips(trips: Any, total: int | None = None, limit: int = 20) -> None:
+    """The last ``limit`` trips of ``trips``; ``total`` trips in all (default: all given)."""
     if trips.empty:
         out.print("no trips detected")
         return
-    table = Table(title=f"trips ({len(trips)})")
+    table = Table(title=f"trips ({len(trips) if total is None else total})")
     for col in (
         "vehicle",
         "route",
@@ -403,16 +416,21 @@ def evaluate_cmd(
         ids = route or list(route_set.ids)
         for rid in ids:
             route_set.get(rid)
-        table = _read(files)
-        train, validation = split_days(table, validation_days=validation_days)
-        truth_frame = pd.read_csv(truth) if truth is not None else None
-        settings = EngineSettings(
-            estimator=estimator, projection=projection, update_history_trips=history
-        )
-        out_dir.mkdir(parents=True, exist_ok=True)
-        result = run_evaluation(
-            train, validation, route_set, ids, out_dir, settings, truth=truth_frame
-        )
+        with _open(files) as source:
+            train, validation = split_days(source, validation_days=validation_days)
+            truth_frame = pd.read_csv(truth) if truth is not None else None
+            settings = EngineSettings(
+                estimator=estimator, projection=projection, update_history_trips=history
+            )
+            out_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                result = run_evaluation(
+                    train, validation, route_set, ids, out_dir, settings, truth=truth_frame
+                )
+            finally:
+                for label, part in (("training days", train), ("validation days", validation)):
+                    err.print(f"  {label}:", markup=False, highlight=False)
+                    _print_read_report(part)
         path = write_report(result, out_dir)
         out.print(summary_table(result))
         out.print(f"report: {path}")

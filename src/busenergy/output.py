@@ -1,12 +1,18 @@
-"""Writing the engine's predictions (an edge layer: the engine itself writes no files).
+"""Writing the engine's predictions and trips (an edge layer: the engine writes no files).
 
-:class:`PredictionCsvWriter` streams batches of predictions
-(:class:`busenergy.records.Prediction`) into a predictions CSV through
-pyarrow's CSV writer, to a temporary file that replaces the target only on success.
+:class:`PredictionCsvWriter` and :class:`PredictionParquetWriter` stream batches of
+predictions into a file through pyarrow's writers, batch by batch, to a temporary file that
+replaces the target only on success. A batch is a list of
+:class:`busenergy.records.Prediction` tuples or a ``pyarrow.RecordBatch`` with
+:data:`PREDICTION_SCHEMA` (a columnar engine's output; :func:`predictions_batch` turns
+tuples into one). :func:`prediction_writer` picks the writer by the file's ending.
+:class:`TripsCsvWriter` writes the trips CSV as the trips end, keeping only what the
+command prints.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -16,7 +22,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from busenergy.records import PREDICTION_COLUMNS, Prediction
+from busenergy.records import PREDICTION_COLUMNS, TRIPS_COLUMNS, Prediction, TripSummary
 
 _TEXT = {"vehicle_id", "route_id", "trip"}
 _INT = {"checks"}
@@ -32,14 +38,37 @@ PREDICTION_SCHEMA = pa.schema(
 )
 
 
-class PredictionCsvWriter:
-    """Context manager: ``write(rows)`` appends batches; the file appears on clean exit.
+def predictions_batch(rows: Sequence[Prediction]) -> pa.RecordBatch:
+    """Prediction tuples as one RecordBatch of :data:`PREDICTION_SCHEMA` (values unrounded).
 
     Parameters
     ----------
-    path : Path
-        The predictions CSV to write (replaced atomically).
+    rows : sequence of Prediction
+        Predictions, one row each, PREDICTION_COLUMNS order.
     """
+    if not rows:
+        return pa.RecordBatch.from_pylist([], schema=PREDICTION_SCHEMA)
+    columns = list(zip(*rows, strict=True))
+    arrays = [
+        pa.array(col, type=field.type)
+        for col, field in zip(columns, PREDICTION_SCHEMA, strict=True)
+    ]
+    return pa.record_batch(arrays, schema=PREDICTION_SCHEMA)
+
+
+def _as_batch(rows: Sequence[Prediction] | pa.RecordBatch) -> pa.RecordBatch:
+    if isinstance(rows, pa.RecordBatch):
+        if rows.schema.names != PREDICTION_SCHEMA.names:
+            raise ValueError(
+                "a predictions RecordBatch must have the columns PREDICTION_COLUMNS in order: "
+                + ", ".join(PREDICTION_COLUMNS)
+            )
+        return rows.cast(PREDICTION_SCHEMA) if rows.schema != PREDICTION_SCHEMA else rows
+    return predictions_batch(rows)
+
+
+class _PredictionWriter:
+    """Context manager: ``write(batch)`` appends; the file appears on clean exit."""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -47,23 +76,23 @@ class PredictionCsvWriter:
         self.rows = 0
         self._writer: Any = None
 
-    def __enter__(self) -> PredictionCsvWriter:
-        self._writer = pacsv.CSVWriter(str(self.tmp), PREDICTION_SCHEMA)
+    def _open(self) -> Any:  # pragma: no cover - each writer opens its own
+        raise NotImplementedError
+
+    def _prepare(self, batch: pa.RecordBatch) -> pa.RecordBatch:
+        return batch
+
+    def __enter__(self) -> _PredictionWriter:
+        self._writer = self._open()
         return self
 
-    def write(self, rows: Sequence[Prediction]) -> None:
-        """Append predictions (one row each, PREDICTION_COLUMNS order)."""
-        if not rows:
+    def write(self, rows: Sequence[Prediction] | pa.RecordBatch) -> None:
+        """Append predictions: a list of Prediction tuples or a RecordBatch of them."""
+        batch = _as_batch(rows)
+        if batch.num_rows == 0:
             return
-        columns = list(zip(*rows, strict=True))
-        arrays = []
-        for col, field in zip(columns, PREDICTION_SCHEMA, strict=True):
-            arr = pa.array(col, type=field.type)
-            if field.type == pa.float64():
-                arr = pc.round(arr, ndigits=_DECIMALS.get(field.name, 6))
-            arrays.append(arr)
-        self._writer.write_batch(pa.record_batch(arrays, schema=PREDICTION_SCHEMA))
-        self.rows += len(rows)
+        self._writer.write_batch(self._prepare(batch))
+        self.rows += batch.num_rows
 
     def __exit__(
         self,
@@ -77,3 +106,129 @@ class PredictionCsvWriter:
             self.tmp.replace(self.path)
         else:
             self.tmp.unlink(missing_ok=True)
+
+
+class PredictionCsvWriter(_PredictionWriter):
+    """Context manager: ``write(rows)`` appends batches; the file appears on clean exit.
+
+    Floats are written rounded: time to the millisecond, everything else to 6 decimals.
+
+    Parameters
+    ----------
+    path : Path
+        The predictions CSV to write (replaced atomically).
+    """
+
+    def _open(self) -> Any:
+        return pacsv.CSVWriter(str(self.tmp), PREDICTION_SCHEMA)
+
+    def _prepare(self, batch: pa.RecordBatch) -> pa.RecordBatch:
+        arrays = []
+        for arr, field in zip(batch.columns, PREDICTION_SCHEMA, strict=True):
+            if field.type == pa.float64():
+                arr = pc.round(arr, ndigits=_DECIMALS.get(field.name, 6))
+            arrays.append(arr)
+        return pa.record_batch(arrays, schema=PREDICTION_SCHEMA)
+
+
+class PredictionParquetWriter(_PredictionWriter):
+    """Context manager: predictions into a Parquet file, a row group per batch (unrounded).
+
+    Parameters
+    ----------
+    path : Path
+        The predictions Parquet file to write (replaced atomically).
+    """
+
+    def _open(self) -> Any:
+        import pyarrow.parquet as pq
+
+        return pq.ParquetWriter(str(self.tmp), PREDICTION_SCHEMA)
+
+
+def prediction_writer(path: Path) -> _PredictionWriter:
+    """The predictions writer for ``path``: Parquet for ``.parquet``, else CSV."""
+    if Path(path).name.lower().endswith(".parquet"):
+        return PredictionParquetWriter(path)
+    return PredictionCsvWriter(path)
+
+
+class TripsCsvWriter:
+    """The trips CSV written as trips end; keeps the count, the last trips and the skips.
+
+    Columns are TRIPS_COLUMNS, then the extra fields of :class:`TripSummary`, as
+    ``busenergy.engine.replay.trips_frame`` orders them. ``path`` None writes nothing.
+
+    Parameters
+    ----------
+    path : Path or None
+        The trips CSV to write (replaced atomically on clean exit).
+    keep_last : int
+        How many of the last trips :attr:`last` keeps [1].
+    skipped_flag : str
+        The flag of a trip the store already held; :attr:`skipped` counts them.
+    """
+
+    def __init__(self, path: Path | None, keep_last: int = 20, skipped_flag: str = "") -> None:
+        self.path = None if path is None else Path(path)
+        self.tmp = None if self.path is None else self.path.with_name(self.path.name + ".tmp")
+        self.count = 0
+        self.last: deque[TripSummary] = deque(maxlen=keep_last)
+        self.skipped_flag = skipped_flag
+        #: Trips the store already held, and their first and last departure [s].
+        self.skipped = 0
+        self.skipped_first_s = float("inf")
+        self.skipped_last_s = float("-inf")
+        self._fh: Any = None
+        self._writer: Any = None
+
+    @staticmethod
+    def columns() -> list[str]:
+        """The CSV's columns, in order."""
+        extra = [f for f in TripSummary.__dataclass_fields__ if f not in TRIPS_COLUMNS]
+        return list(TRIPS_COLUMNS) + extra
+
+    def __enter__(self) -> TripsCsvWriter:
+        return self
+
+    def write(self, trips: Sequence[TripSummary]) -> None:
+        """Append trips (in the order they ended)."""
+        if not trips:
+            return
+        for t in trips:
+            self.count += 1
+            self.last.append(t)
+            if self.skipped_flag and self.skipped_flag in t.flags.split(";"):
+                self.skipped += 1
+                self.skipped_first_s = min(self.skipped_first_s, t.start_time)
+                self.skipped_last_s = max(self.skipped_last_s, t.start_time)
+        if self.tmp is None:
+            return
+        import pandas as pd
+
+        frame = pd.DataFrame([t.to_dict() for t in trips])[self.columns()]
+        first = self._fh is None
+        if first:
+            self._fh = self.tmp.open("w", newline="")
+        frame.to_csv(self._fh, index=False, header=first)
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self.tmp is None or self.path is None:
+            return
+        if exc_type is not None:
+            if self._fh is not None:
+                self._fh.close()
+            self.tmp.unlink(missing_ok=True)
+            return
+        if self._fh is None:
+            import pandas as pd
+
+            self._fh = self.tmp.open("w", newline="")
+            pd.DataFrame(columns=self.columns()).to_csv(self._fh, index=False)
+        self._fh.close()
+        self.tmp.replace(self.path)

@@ -113,8 +113,10 @@ class Fleet:
         """Every sample of ``table``, in time order, through its vehicle's engine.
 
         Predictions are handed to ``on_batch`` every ``batch_samples`` samples and
-        at the end; ``progress(done, total)`` is called as often. The stream ends with
-        :meth:`finish`.
+        at the end of the table; ``progress(done, total)`` is called as often, counting
+        this table's samples. ``feed`` may be called many times with successive
+        time-ordered chunks (each a time window over all vehicles); the stream then ends
+        with one call of :meth:`finish`, which ``feed`` does not make.
         """
         batch: list[Prediction] = []
         total = len(table.frame)
@@ -134,7 +136,6 @@ class Fleet:
                 if batch and on_batch is not None:
                     on_batch(batch)
                     batch = []
-        self.finish()
         if batch and on_batch is not None:
             on_batch(batch)
         if progress is not None:

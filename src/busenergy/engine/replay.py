@@ -2,15 +2,17 @@
 
 :func:`replay` drives a :class:`~busenergy.engine.fleet.Fleet` (one
 :class:`VehicleEngine` per vehicle, exactly as the live service does) from a
-:class:`TelemetryTable`, and :func:`build_profile` drives it in record-only mode to cut a
-route's trips for its base profile.
+:class:`TelemetryTable` or, chunk by chunk, from a
+:class:`~busenergy.telemetry.stream.TelemetryStream` (files read a time window at a time:
+memory bounded by the fleet, not by the data), and :func:`build_profile` drives it in
+record-only mode to cut a route's trips for its base profile.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 import pandas as pd
@@ -22,12 +24,17 @@ from busenergy.profiles import BaseProfileResult, TripRecord, build_base_profile
 from busenergy.records import (
     PREDICTION_COLUMNS,
     TRIPS_COLUMNS,
-    Prediction,
     ProfileStore,
     TripSummary,
 )
 from busenergy.routes.config import RouteSet
 from busenergy.telemetry import TelemetryTable
+
+if TYPE_CHECKING:
+    from busenergy.telemetry.stream import TableStream, TelemetryStream
+
+#: What the replay and the profile build read: a whole table or a stream of chunks.
+Telemetry = Union[TelemetryTable, "TelemetryStream", "TableStream"]
 
 __all__ = [
     "STEP_COLUMNS",
@@ -36,6 +43,7 @@ __all__ = [
     "build_profile",
     "cut_trips",
     "iter_samples",
+    "feed_stream",
     "replay",
     "trips_frame",
 ]
@@ -75,21 +83,77 @@ def trips_frame(trips: list[TripSummary]) -> pd.DataFrame:
     return df[list(TRIPS_COLUMNS) + extra]
 
 
+def feed_stream(
+    data: Telemetry,
+    fleet: Fleet,
+    on_batch: Callable[[Any], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    on_trips: Callable[[list[TripSummary]], None] | None = None,
+) -> None:
+    """Feed a table or stream chunk by chunk through ``fleet``, then end the stream.
+
+    ``fleet.feed`` is called once per chunk (a time window over all vehicles) and
+    ``fleet.finish`` once at the end. When ``on_trips`` is given the trips completed are
+    drained after every chunk (and after the end) and handed to it.
+
+    Parameters
+    ----------
+    data : TelemetryTable or TelemetryStream
+        The telemetry.
+    fleet : Fleet
+        The engines.
+    on_batch : callable, optional
+        Handed each batch of predictions.
+    progress : callable, optional
+        Called as progress(done_samples, total_samples), total over the whole stream.
+    on_trips : callable, optional
+        Handed the trips completed so far, in order of their end.
+    """
+    from busenergy.telemetry.stream import as_stream
+
+    stream = as_stream(data)
+    total = max(int(stream.rows), 1)
+    done = 0
+    for chunk in stream.chunks():
+        offset = done
+
+        def step(d: int, _t: int, offset: int = offset) -> None:
+            if progress is not None:
+                progress(min(offset + d, total), total)
+
+        fleet.feed(chunk, on_batch=on_batch, progress=step if progress is not None else None)
+        done += len(chunk)
+        if on_trips is not None:
+            trips = fleet.drain_trips()
+            if trips:
+                on_trips(trips)
+    fleet.finish()
+    if on_trips is not None:
+        trips = fleet.drain_trips()
+        if trips:
+            on_trips(trips)
+    if progress is not None:
+        progress(total, total)
+
+
 def replay(
-    table: TelemetryTable,
+    table: Telemetry,
     routes: RouteSet,
     store: ProfileStore,
     settings: EngineSettings | None = None,
     progress: Callable[[int, int], None] | None = None,
-    on_rows: Callable[[list[Prediction]], None] | None = None,
+    on_rows: Callable[[Any], None] | None = None,
     keep_predictions: bool = True,
+    on_trips: Callable[[list[TripSummary]], None] | None = None,
+    keep_trips: bool = True,
 ) -> ReplayResult:
     """Feed every sample through the engine, in time order, with learning into ``store``.
 
     Parameters
     ----------
-    table : TelemetryTable
-        Telemetry of any number of vehicles, sorted by time.
+    table : TelemetryTable or TelemetryStream
+        Telemetry of any number of vehicles, sorted by time: a whole table, or a stream
+        fed chunk by chunk (:func:`busenergy.telemetry.stream.open_telemetry`).
     routes : RouteSet
         Known routes.
     store : ProfileStore
@@ -99,32 +163,67 @@ def replay(
     progress : callable, optional
         Called as progress(done_samples, total_samples) every 100,000 samples.
     on_rows : callable, optional
-        Called with each batch of prediction tuples (for streaming them to a file).
+        Called with each batch of predictions, a list of prediction tuples (or a
+        ``pyarrow.RecordBatch`` of PREDICTION_COLUMNS from a columnar engine), for
+        streaming them to a file.
     keep_predictions : bool
         Keep the predictions in the result frame (False for very long replays).
+    on_trips : callable, optional
+        Called with the trips completed, chunk by chunk, as they end.
+    keep_trips : bool
+        Keep the trips in the result frame (False when ``on_trips`` writes them).
     """
     settings = settings or EngineSettings()
     fleet = Fleet(routes, store, settings, table.has_drivetrain)
-    rows: list[Prediction] = []
+    rows: list[Any] = []
+    trips: list[TripSummary] = []
 
-    def handle(batch: list[Prediction]) -> None:
+    def handle(batch: Any) -> None:
         if on_rows is not None:
             on_rows(batch)
         if keep_predictions:
-            rows.extend(batch)
+            rows.append(batch)
 
-    fleet.feed(table, on_batch=handle, progress=progress)
-    trips = fleet.drain_trips()
-    predictions = pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS))
+    def ended(batch: list[TripSummary]) -> None:
+        if on_trips is not None:
+            on_trips(batch)
+        if keep_trips:
+            trips.extend(batch)
+
+    feed_stream(table, fleet, on_batch=handle, progress=progress, on_trips=ended)
+    if keep_trips:
+        trips.sort(key=lambda s: s.end_time)  # as one drain at the end sorts them
     return ReplayResult(
-        predictions, trips_frame(trips), fleet.counters(), list(fleet.profiles.problems)
+        _predictions_frame(rows),
+        trips_frame(trips),
+        fleet.counters(),
+        list(fleet.profiles.problems),
     )
 
 
+def _predictions_frame(batches: list[Any]) -> pd.DataFrame:
+    """Batches of prediction tuples (or RecordBatches) as one frame of PREDICTION_COLUMNS."""
+    if any(not isinstance(b, list | tuple) for b in batches):
+        import pyarrow as pa
+
+        from busenergy.output import predictions_batch
+
+        arrow = [b if isinstance(b, pa.RecordBatch) else predictions_batch(b) for b in batches]
+        if arrow:
+            frame: pd.DataFrame = pa.Table.from_batches(arrow).to_pandas()
+            return frame
+    flat = [p for b in batches for p in b]
+    return pd.DataFrame(flat, columns=list(PREDICTION_COLUMNS))
+
+
 def cut_trips(
-    table: TelemetryTable, routes: RouteSet, route_id: str, settings: EngineSettings | None = None
+    table: Telemetry,
+    routes: RouteSet,
+    route_id: str,
+    settings: EngineSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[TripRecord], Fleet]:
-    """Complete trips of ``route_id`` in the table, cut by the route's geofences.
+    """Complete trips of ``route_id`` in the table (or stream), cut by the route's geofences.
 
     Runs the same cleaner and detector as the engine, without estimation or storage.
     """
@@ -139,28 +238,30 @@ def cut_trips(
             records.append(record)
 
     fleet = Fleet(routes, None, settings, table.has_drivetrain, on_record=keep)
-    fleet.feed(table)
+    feed_stream(table, fleet, progress=progress)
     return records, fleet
 
 
 def build_profile(
-    table: TelemetryTable,
+    table: Telemetry,
     routes: RouteSet,
     route_id: str,
     store: ProfileStore | None = None,
     grid_step_m: float | None = None,
     provenance: dict[str, Any] | None = None,
     settings: EngineSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> BaseProfileResult:
-    """Build the base reference profile of a route from the trips in ``table``.
+    """Build the base reference profile of a route from the trips in ``table`` (or a stream).
 
     The profile is saved in ``store`` (when given) as the route's newest base profile.
     ``settings`` (optional) says how the telemetry is cleaned (``power_sampling``, gaps);
-    the trips are cut without learning and with every sample kept.
+    the trips are cut without learning and with every sample kept. ``progress`` is called
+    as progress(done_samples, total_samples) while they are cut.
     Raises :class:`ProfileError` when the data holds no usable trip of the route.
     """
     route = routes.get(route_id)
-    records, fleet = cut_trips(table, routes, route_id, settings)
+    records, fleet = cut_trips(table, routes, route_id, settings, progress)
     if not records:
         seen = sorted({s.route_id for s in fleet.drain_trips()})
         raise ProfileError(

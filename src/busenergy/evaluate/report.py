@@ -97,7 +97,7 @@ def _runs_frame(result: EvaluationResult) -> pd.DataFrame:
                 "scenario": run.scenario,
                 "form": run.form,
                 "learning": getattr(run.settings, "learning", ""),
-                "prediction rows": len(run.predictions),
+                "prediction rows": run.n_predictions,
                 "trips": len(trips),
                 "complete": int((status == "complete").sum()),
                 "abandoned": int((status == "abandoned").sum()),

@@ -16,6 +16,14 @@ copied for scenarios 1 and 2, and scenario 2's store for scenario 3.
 
 The engine is injected (:class:`EngineApi`), so this module imports, and is tested,
 without it; :func:`default_api` binds the real functions lazily.
+
+With a streaming engine (``EngineApi.streaming``, the default API) the train and
+validation data may be streams (:class:`~busenergy.telemetry.stream.TelemetryStream`
+views) and no run keeps its predictions: a :class:`TripScorer` buffers the prediction
+columns the metrics need per trip while the trip runs and scores the trip when it ends
+(the same :func:`~busenergy.evaluate.metrics.trip_metrics` on the same rows, so the
+figures are those of scoring the whole predictions frame), so memory holds the trips in
+progress, not the run.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ from busenergy.evaluate.metrics import (
     metrics_frame,
     relative_error_pct,
     summarise,
+    trip_metrics,
 )
 from busenergy.profiles.profile import RouteProfile
 
@@ -73,11 +82,16 @@ class EngineApi:
         ``predictions``, ``trips``, ``counters``).
     open_store : callable
         ``open_store(path) -> Store`` with ``load_profile(route_id, kind)`` and ``close()``.
+    streaming : bool
+        Whether ``replay`` also takes ``on_rows``, ``on_trips``, ``keep_predictions`` and
+        ``keep_trips`` (keyword arguments): the runs are then scored trip by trip while
+        they stream (:class:`TripScorer`) and keep no predictions.
     """
 
     build_profile: Callable[..., Any]
     replay: Callable[..., Any]
     open_store: Callable[[str], Any]
+    streaming: bool = False
 
 
 def default_api() -> EngineApi:
@@ -85,7 +99,159 @@ def default_api() -> EngineApi:
     from busenergy.engine import build_profile, replay
     from busenergy.store import open_store
 
-    return EngineApi(build_profile=build_profile, replay=replay, open_store=open_store)
+    return EngineApi(
+        build_profile=build_profile, replay=replay, open_store=open_store, streaming=True
+    )
+
+
+#: The prediction columns the metrics read (besides the scored projection).
+_SCORED_COLUMNS: tuple[str, ...] = (
+    "time",
+    "progress",
+    "estimated_kwh",
+    "measured_kwh",
+    "reliability",
+)
+
+
+@dataclass(frozen=True)
+class ScoreSpec:
+    """One way a run is scored: a projection column under a form's name.
+
+    Attributes
+    ----------
+    forecast_column : str
+        Prediction column holding the end-of-trip projection [kWh].
+    form : str
+        Form name carried into the metrics.
+    exclude : callable or None
+        ``exclude(trip_row) -> reason`` ("" to include) for complete trips.
+    """
+
+    forecast_column: str
+    form: str
+    exclude: Callable[[dict[str, Any]], str] | None = None
+
+
+class TripScorer:
+    """Scores a run's trips as they end, holding only the prediction rows of running trips.
+
+    ``rows(batch)`` takes each batch of predictions (a list of Prediction tuples or a
+    RecordBatch of PREDICTION_COLUMNS); ``trips(summaries)`` takes the trips as they end
+    (TripSummary or anything with ``to_dict``) and scores each with every spec, in the
+    order of ``specs``, as :func:`~busenergy.evaluate.metrics.evaluate_trips` would.
+
+    Parameters
+    ----------
+    specs : sequence of ScoreSpec
+        How to score (one list of metrics per spec).
+    scenario : str
+        Scenario label.
+    route_ids : iterable of str, optional
+        Score only trips of these routes.
+    """
+
+    def __init__(
+        self, specs: Sequence[ScoreSpec], scenario: str, route_ids: Iterable[str] | None = None
+    ) -> None:
+        from busenergy.records import PREDICTION_COLUMNS
+
+        self.specs = tuple(specs)
+        self.scenario = scenario
+        self.wanted = None if route_ids is None else {str(r) for r in route_ids}
+        columns = list(_SCORED_COLUMNS)
+        for spec in self.specs:
+            if spec.forecast_column not in columns:
+                columns.append(spec.forecast_column)
+        missing = [c for c in columns if c not in PREDICTION_COLUMNS]
+        if missing:
+            raise KeyError(
+                f"predictions have no column(s) {', '.join(missing)}; columns: "
+                + ", ".join(PREDICTION_COLUMNS)
+            )
+        self.columns = tuple(columns)
+        self._index = [PREDICTION_COLUMNS.index(c) for c in columns]
+        self._trip_index = PREDICTION_COLUMNS.index("trip")
+        self._buffers: dict[str, list[dict[str, np.ndarray]]] = {}
+        self.metrics: list[list[TripMetrics]] = [[] for _ in self.specs]
+        #: Prediction rows seen [1].
+        self.prediction_rows = 0
+        #: Prediction rows buffered at most at one time [1].
+        self.peak_buffered_rows = 0
+        self._buffered = 0
+
+    def rows(self, batch: Any) -> None:
+        """Buffer a batch of predictions by trip."""
+        if isinstance(batch, list | tuple):
+            if not batch:
+                return
+            cols = list(zip(*batch, strict=True))
+            trip = pd.factorize(pd.Series(cols[self._trip_index], dtype=object))
+            values = [np.asarray(cols[i], dtype=np.float64) for i in self._index]
+        else:
+            if batch.num_rows == 0:
+                return
+            trip = pd.factorize(pd.Series(batch.column("trip").to_pylist(), dtype=object))
+            values = [
+                np.asarray(batch.column(c).to_numpy(zero_copy_only=False), dtype=np.float64)
+                for c in self.columns
+            ]
+        codes, names = trip
+        n = len(codes)
+        self.prediction_rows += n
+        order = np.argsort(codes, kind="stable")
+        bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+        for k, name in enumerate(names):
+            idx = order[bounds[k] : bounds[k + 1]]
+            piece = {c: v[idx] for c, v in zip(self.columns, values, strict=True)}
+            self._buffers.setdefault(str(name), []).append(piece)
+        self._buffered += n
+        self.peak_buffered_rows = max(self.peak_buffered_rows, self._buffered)
+
+    def trips(self, summaries: Iterable[Any]) -> None:
+        """Score ended trips (and drop their rows)."""
+        for summary in summaries:
+            row = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
+            pieces = self._buffers.pop(str(row.get("trip")), [])
+            n = sum(len(p["time"]) for p in pieces)
+            self._buffered -= n
+            if self.wanted is not None and str(row.get("route_id")) not in self.wanted:
+                continue
+            frame = pd.DataFrame(
+                {
+                    c: np.concatenate([p[c] for p in pieces]) if pieces else np.empty(0)
+                    for c in self.columns
+                }
+            )
+            status = str(row.get("status", "") or "")
+            for spec, out in zip(self.specs, self.metrics, strict=True):
+                reason = spec.exclude(row) if spec.exclude is not None else ""
+                included = status == STATUS_COMPLETE and not reason
+                out.append(
+                    trip_metrics(
+                        frame,
+                        row,
+                        spec.forecast_column,
+                        scenario=self.scenario,
+                        form=spec.form,
+                        included=included,
+                        excluded_reason=(
+                            reason if status == STATUS_COMPLETE else status or "excluded"
+                        ),
+                    )
+                )
+
+    def results(self, order: Sequence[str] | None = None) -> list[TripMetrics]:
+        """The metrics, spec by spec; each in ``order`` of trip ids when given (the run's
+        trips frame: ``evaluate_trips`` follows it), else in the order the trips ended."""
+        if order is None or len(set(order)) != len(order):
+            return [m for out in self.metrics for m in out]
+        rank = {str(t): i for i, t in enumerate(order)}
+        return [
+            m
+            for out in self.metrics
+            for m in sorted(out, key=lambda m: rank.get(m.trip, len(rank)))
+        ]
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +272,9 @@ class ScenarioRun:
         The engine's counters.
     store_path : Path
         The store file the run used.
+    prediction_rows : int or None
+        Prediction rows of the run when they were scored while streaming and not kept
+        (``predictions`` is then empty); None when ``predictions`` holds them [1].
     """
 
     scenario: str
@@ -115,6 +284,12 @@ class ScenarioRun:
     trips: pd.DataFrame
     counters: dict[str, Any]
     store_path: Path
+    prediction_rows: int | None = None
+
+    @property
+    def n_predictions(self) -> int:
+        """Prediction rows of the run [1]."""
+        return len(self.predictions) if self.prediction_rows is None else self.prediction_rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -397,6 +572,9 @@ def run_evaluation(
     runs: list[ScenarioRun] = []
     updated_profiles: dict[str, RouteProfile | None] = {}
 
+    streaming = bool(getattr(api, "streaming", False))
+    scored: list[TripMetrics] = []
+
     def replay(
         scenario: str,
         table: Any,
@@ -404,11 +582,27 @@ def run_evaluation(
         dst_key: str,
         run_settings: Any,
         after: Callable[[Any], None] | None = None,
+        specs: Sequence[ScoreSpec] = (),
     ) -> ScenarioRun:
         _copy_store(src, paths[dst_key])
         st = api.open_store(str(paths[dst_key]))
+        scorer = TripScorer(specs, scenario, route_ids) if streaming and specs else None
         try:
-            result = api.replay(table, routes, st, run_settings)
+            if scorer is not None:
+                result = api.replay(
+                    table,
+                    routes,
+                    st,
+                    run_settings,
+                    on_rows=scorer.rows,
+                    keep_predictions=False,
+                    on_trips=scorer.trips,
+                )
+                trips = result.trips
+                order = [str(t) for t in trips["trip"]] if "trip" in trips.columns else None
+                scored.extend(scorer.results(order))
+            else:
+                result = api.replay(table, routes, st, run_settings)
             if after is not None:
                 after(st)
         finally:
@@ -421,6 +615,7 @@ def run_evaluation(
             trips=result.trips,
             counters=dict(getattr(result, "counters", {}) or {}),
             store_path=paths[dst_key],
+            prediction_rows=None if scorer is None else scorer.prediction_rows,
         )
         runs.append(run)
         return run
@@ -429,53 +624,52 @@ def run_evaluation(
         for route_id in route_ids:
             updated_profiles[route_id] = st.load_profile(route_id, "updated")
 
+    def not_updated(row: dict[str, Any]) -> str:
+        return "" if str(row.get("profile", "")) == "updated" else REASON_BASE_PROFILE
+
     learn_off = dataclasses.replace(settings, learning=False)
     learn_on = dataclasses.replace(settings, learning=True)
-    run1 = replay("1", train, paths["base"], "1", learn_off)
-    run2 = replay("2", train, paths["base"], "2", learn_on, after=load_updated)
-    run3 = replay("3", validation, paths["2"], "3", learn_on)
-
-    metrics: list[TripMetrics] = []
-    metrics += evaluate_trips(
-        run1.predictions, run1.trips, scenario="1", form=form, route_ids=route_ids
-    )
-    not_updated = {
-        str(t.trip): REASON_BASE_PROFILE
-        for t in run2.trips.itertuples()
-        if str(getattr(t, "profile", "")) != "updated"
-    }
-    metrics += evaluate_trips(
-        run2.predictions,
-        run2.trips,
-        scenario="2",
-        form=form,
-        route_ids=route_ids,
-        exclude=not_updated,
-    )
-    metrics += evaluate_trips(
-        run3.predictions, run3.trips, scenario="3", form=form, route_ids=route_ids
-    )
-
     other = _other_form(form) if compare_forms else None
-    if other is not None:
-        cols = set(run3.predictions.columns)
-        if {f"{f}_kwh" for f in PROJECTION_FORMS} <= cols:
-            metrics += evaluate_trips(
-                run3.predictions,
-                run3.trips,
-                f"{other}_kwh",
-                scenario="3",
-                form=other,
-                route_ids=route_ids,
-            )
-            notes.append(f"scenario 3 {other} form scored from the '{other}_kwh' column")
-        else:
-            other_settings = dataclasses.replace(learn_on, projection=other)
-            run3b = replay("3", validation, paths["2"], "3-other", other_settings)
-            metrics += evaluate_trips(
-                run3b.predictions, run3b.trips, scenario="3", form=other, route_ids=route_ids
-            )
-            notes.append(f"scenario 3 {other} form scored from a second replay")
+    metrics: list[TripMetrics] = []
+    if streaming:
+        from busenergy.records import PREDICTION_COLUMNS
+
+        column_forms = {f"{f}_kwh" for f in PROJECTION_FORMS} <= set(PREDICTION_COLUMNS)
+        main = ScoreSpec("projected_kwh", form)
+        replay("1", train, paths["base"], "1", learn_off, specs=[main])
+        replay(
+            "2",
+            train,
+            paths["base"],
+            "2",
+            learn_on,
+            after=load_updated,
+            specs=[ScoreSpec("projected_kwh", form, not_updated)],
+        )
+        specs3 = [main]
+        if other is not None and column_forms:
+            specs3.append(ScoreSpec(f"{other}_kwh", other))
+        replay("3", validation, paths["2"], "3", learn_on, specs=specs3)
+        if other is not None:
+            if column_forms:
+                notes.append(f"scenario 3 {other} form scored from the '{other}_kwh' column")
+            else:
+                other_settings = dataclasses.replace(learn_on, projection=other)
+                replay(
+                    "3",
+                    validation,
+                    paths["2"],
+                    "3-other",
+                    other_settings,
+                    specs=[ScoreSpec("projected_kwh", other)],
+                )
+                notes.append(f"scenario 3 {other} form scored from a second replay")
+        metrics = scored
+    else:
+        metrics = _score_kept(
+            replay, train, validation, paths, learn_off, learn_on, load_updated, form, other,
+            route_ids, notes,
+        )  # fmt: skip
 
     if truth is not None:
         keys = pd.DataFrame(
@@ -512,6 +706,66 @@ def run_evaluation(
         out_dir=out,
         notes=tuple(notes),
     )
+
+
+def _score_kept(
+    replay: Callable[..., ScenarioRun],
+    train: Any,
+    validation: Any,
+    paths: dict[str, Path],
+    learn_off: Any,
+    learn_on: Any,
+    load_updated: Callable[[Any], None],
+    form: str,
+    other: str | None,
+    route_ids: tuple[str, ...],
+    notes: list[str],
+) -> list[TripMetrics]:
+    """The scenarios scored from the predictions frames the runs kept (injected engines)."""
+    run1 = replay("1", train, paths["base"], "1", learn_off)
+    run2 = replay("2", train, paths["base"], "2", learn_on, after=load_updated)
+    run3 = replay("3", validation, paths["2"], "3", learn_on)
+
+    metrics: list[TripMetrics] = []
+    metrics += evaluate_trips(
+        run1.predictions, run1.trips, scenario="1", form=form, route_ids=route_ids
+    )
+    not_updated = {
+        str(t.trip): REASON_BASE_PROFILE
+        for t in run2.trips.itertuples()
+        if str(getattr(t, "profile", "")) != "updated"
+    }
+    metrics += evaluate_trips(
+        run2.predictions,
+        run2.trips,
+        scenario="2",
+        form=form,
+        route_ids=route_ids,
+        exclude=not_updated,
+    )
+    metrics += evaluate_trips(
+        run3.predictions, run3.trips, scenario="3", form=form, route_ids=route_ids
+    )
+    if other is not None:
+        cols = set(run3.predictions.columns)
+        if {f"{f}_kwh" for f in PROJECTION_FORMS} <= cols:
+            metrics += evaluate_trips(
+                run3.predictions,
+                run3.trips,
+                f"{other}_kwh",
+                scenario="3",
+                form=other,
+                route_ids=route_ids,
+            )
+            notes.append(f"scenario 3 {other} form scored from the '{other}_kwh' column")
+        else:
+            other_settings = dataclasses.replace(learn_on, projection=other)
+            run3b = replay("3", validation, paths["2"], "3-other", other_settings)
+            metrics += evaluate_trips(
+                run3b.predictions, run3b.trips, scenario="3", form=other, route_ids=route_ids
+            )
+            notes.append(f"scenario 3 {other} form scored from a second replay")
+    return metrics
 
 
 def scenario_order(result: EvaluationResult) -> Sequence[tuple[str, str]]:

@@ -579,8 +579,31 @@ def _to_part(
     notes: list[str],
 ) -> _Part:
     """Convert one file's columns (arrow or numpy object arrays) to the contract frame."""
+    frame, unparseable, examples = _convert(columns, n_rows)
+    for name, n_bad in unparseable.items():
+        notes.append(
+            f"{label}: {n_bad} value(s) in {name} are not numbers "
+            f"(e.g. {examples[name]!r}); set to NaN"
+        )
+    missing = tuple(c for c in OPTIONAL if c not in wanted)
+    if missing:
+        notes.append(f"{label} lacks optional columns: {', '.join(missing)}")
+    if n_rows == 0:
+        notes.append(f"{label} has a header but no rows")
+    reordered = _count_reordered(frame)
+    if reordered:
+        notes.append(f"{label}: {reordered} row(s) out of time order per vehicle; sorted")
+    report = FileReport(label, n_rows, missing, reordered, engine)
+    return _Part(frame, frozenset(wanted), report, unparseable, notes)
+
+
+def _convert(
+    columns: dict[str, Any], n_rows: int
+) -> tuple[pd.DataFrame, dict[str, int], dict[str, str]]:
+    """Columns (arrow or numpy arrays) as the contract frame; unparseable counts, examples."""
     data: dict[str, pd.Series] = {}
     unparseable: dict[str, int] = {}
+    examples: dict[str, str] = {}
     for name in NAMES:
         if name not in columns:
             if name in TEXT_COLUMNS:
@@ -596,21 +619,8 @@ def _to_part(
             data[name] = pd.Series(floats, dtype=np.float64)
             if n_bad:
                 unparseable[name] = n_bad
-                notes.append(
-                    f"{label}: {n_bad} value(s) in {name} are not numbers "
-                    f"(e.g. {example!r}); set to NaN"
-                )
-    frame = pd.DataFrame(data, columns=list(NAMES))
-    missing = tuple(c for c in OPTIONAL if c not in wanted)
-    if missing:
-        notes.append(f"{label} lacks optional columns: {', '.join(missing)}")
-    if n_rows == 0:
-        notes.append(f"{label} has a header but no rows")
-    reordered = _count_reordered(frame)
-    if reordered:
-        notes.append(f"{label}: {reordered} row(s) out of time order per vehicle; sorted")
-    report = FileReport(label, n_rows, missing, reordered, engine)
-    return _Part(frame, frozenset(wanted), report, unparseable, notes)
+                examples[name] = example
+    return pd.DataFrame(data, columns=list(NAMES)), unparseable, examples
 
 
 def _to_text(values: Any) -> ObjectArray:
