@@ -18,7 +18,10 @@ whose smallest and largest time are known before the unit's data are read:
   out-of-order count and the days it covers;
 - a CSV file is parsed once, block by block, converted to the contract columns exactly as
   :func:`read_telemetry` converts it, and spilled to a temporary Parquet file (a row group
-  per block; disk, not memory), which is then read like any Parquet file.
+  per unit; disk, not memory), which is then read like any Parquet file;
+- a Parquet file whose row groups are not in time order unit after unit (e.g. one vehicle
+  after another) is copied to a temporary file with a row group per unit, so that any unit
+  can be read alone (a row group can only be read from its start).
 
 The merge (a k-way merge by time over all units of all files) loads the unit with the
 smallest start time next; every loaded row earlier than the smallest start of the units not
@@ -215,9 +218,9 @@ def _vehicle_codes(column: Any) -> tuple[np.ndarray, list[str]]:
 # --------------------------------------------------------------------------- opening
 
 
-def _open_parquet(index: int, path: Path, label: str, unit_rows: int) -> _File:
+def _open_parquet(index: int, path: Path, label: str, unit_rows: int, spill_dir: Path) -> _File:
     try:
-        pf = pq.ParquetFile(path)
+        pf = pq.ParquetFile(path, pre_buffer=False, buffer_size=1 << 20)
         names = [str(n).strip() for n in pf.schema_arrow.names]
     except (pa.ArrowException, OSError) as exc:
         raise TelemetryError(
@@ -237,11 +240,39 @@ def _open_parquet(index: int, path: Path, label: str, unit_rows: int) -> _File:
                 f.scan(rg, first, times, codes, ids)
                 first += part.num_rows
             f.rows += first
+        if not _units_in_order(f.units):
+            _respill(f, pf, spill_dir / f"{index:05d}.parquet", unit_rows)
     except (pa.ArrowException, OSError) as exc:
         raise TelemetryError(
             f"telemetry file {label} cannot be read as Parquet ({exc}); check the file"
         ) from exc
     return f
+
+
+def _units_in_order(units: list[tuple[int, int, int, float, float]]) -> bool:
+    """Whether each row group's units follow each other in time (so one sequential read
+    of the group serves the merge)."""
+    last: dict[int, float] = {}
+    for rg, _, _, t_min, t_max in units:
+        if t_min == -math.inf:
+            continue
+        if t_min < last.get(rg, -math.inf):
+            return False
+        last[rg] = t_max
+    return True
+
+
+def _respill(f: _File, pf: pq.ParquetFile, target: Path, unit_rows: int) -> None:
+    """Copy a file whose row groups are not in time order (e.g. one vehicle after another)
+    to a temporary file with one row group per unit, so the merge reads any unit alone."""
+    schema = pa.schema([pf.schema_arrow.field(c) for c in f.wanted])
+    with pq.ParquetWriter(str(target), schema) as writer:
+        for rg in range(pf.num_row_groups):
+            batches = pf.iter_batches(batch_size=unit_rows, row_groups=[rg], columns=f.wanted)
+            for part in _exact_slices(batches, unit_rows):
+                writer.write_table(part, row_group_size=part.num_rows + 1)
+    f.units = [(k, 0, n, t_min, t_max) for k, (_, _, n, t_min, t_max) in enumerate(f.units)]
+    f.source = target
 
 
 class _Spill:
@@ -262,12 +293,14 @@ class _Spill:
         times = frame["time"].to_numpy()
         codes, ids = pd.factorize(frame["vehicle_id"])
         ids_list = [str(v) for v in ids]
-        for first in range(0, n_rows, self.unit_rows):
-            stop = min(first + self.unit_rows, n_rows)
-            self.f.scan(self.rg, first, times[first:stop], codes[first:stop], ids_list)
         table = pa.Table.from_pandas(frame, schema=_SPILL_SCHEMA, preserve_index=False)
-        self.writer.write_table(table, row_group_size=n_rows + 1)
-        self.rg += 1
+        for first in range(0, n_rows, self.unit_rows):  # one row group per unit
+            stop = min(first + self.unit_rows, n_rows)
+            self.f.scan(self.rg, 0, times[first:stop], codes[first:stop], ids_list)
+            self.writer.write_table(
+                table.slice(first, stop - first), row_group_size=stop - first + 1
+            )
+            self.rg += 1
 
     def close(self) -> None:
         self.writer.close()
@@ -485,7 +518,7 @@ def open_telemetry(
         for i, (p, suffix) in enumerate(zip(paths, suffixes, strict=True)):
             path, label = Path(p), str(p)
             if suffix == ".parquet":
-                files.append(_open_parquet(i, path, label, unit_rows))
+                files.append(_open_parquet(i, path, label, unit_rows, Path(tmp.name)))
             else:
                 files.append(
                     _open_csv(
@@ -661,6 +694,10 @@ class TelemetryStream:
             for rg, first, _, t_min, _t_max in (u for u in f.units if self._in_window(u)):
                 heap.append((t_min, f.index, rg, first))
         heapq.heapify(heap)
+        group_rows: dict[tuple[int, int], int] = {}
+        for f in files:
+            for rg, _, n, _, _ in f.units:
+                group_rows[(f.index, rg)] = group_rows.get((f.index, rg), 0) + n
         readers: dict[tuple[int, int], Iterator[tuple[int, pa.Table]]] = {}
         loaded: dict[tuple[int, int], int] = {}  # (file, rg) -> rows of the group loaded
         handles: dict[int, pq.ParquetFile] = {}
@@ -681,7 +718,7 @@ class TelemetryStream:
             if loaded.get(key, 0) > first:
                 return
             if fi not in handles:
-                handles[fi] = pq.ParquetFile(f.source)
+                handles[fi] = pq.ParquetFile(f.source, pre_buffer=False, buffer_size=1 << 20)
             if key not in readers:
                 readers[key] = self._load(f, rg, handles[fi])
             for start, part in readers[key]:
@@ -708,7 +745,10 @@ class TelemetryStream:
                     order = np.argsort(t, kind="stable")
                     frame = frame.iloc[order].reset_index(drop=True)
                     pending.append(((fi, rg, start), frame, t[order]))
-                if start + part.num_rows > first:
+                done = start + part.num_rows >= group_rows[key]
+                if done:
+                    readers.pop(key, None)  # frees the group's read buffers
+                if done or start + part.num_rows > first:
                     return
             readers.pop(key, None)
 

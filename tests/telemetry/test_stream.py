@@ -1,0 +1,118 @@
+"""The streamed reader (telemetry/stream.py) gives read_telemetry's rows, in its order, chunk
+by chunk: multi-file, multi-vehicle, row groups smaller than a trip, out-of-order and
+overlapping files, CSV and Parquet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from busenergy.errors import TelemetryError
+from busenergy.telemetry import read_telemetry
+from busenergy.telemetry.stream import open_telemetry
+from tests.synth import make_day
+
+T0 = 1_700_000_000.0
+
+
+def _messy_files(tmp_path: Path) -> list[Path]:
+    """Four files: Parquet in small row groups, a CSV with swapped rows, a gzipped CSV
+    overlapping the first file (duplicates), and a CSV holding its vehicles one after the
+    other (not time-sorted within the file), with a bad cell, a duplicate and empty ids."""
+    a = make_day("bus1", n_trips=2, dt=0.5, t0=T0)
+    b = make_day("bus2", n_trips=2, dt=0.5, t0=T0 + 100.0, seed=2)
+    pq.write_table(pa.Table.from_pandas(a, preserve_index=False), tmp_path / "a.parquet",
+                   row_group_size=300)  # fmt: skip
+    rng = np.random.default_rng(0)
+    idx = np.arange(len(b))
+    swap = rng.choice(len(b) - 5, 50, replace=False)
+    idx[swap], idx[swap + 3] = idx[swap + 3], idx[swap]
+    b.iloc[idx].to_csv(tmp_path / "b.csv", index=False)
+    overlap = a.iloc[100:900].copy()
+    overlap.loc[overlap.index[5], "battery_current"] += 1.0  # a conflicting duplicate
+    overlap.to_csv(tmp_path / "c.csv.gz", index=False)
+    blocks = pd.concat([b.iloc[:500].assign(vehicle_id="bus3"), a.iloc[:500].assign(
+        vehicle_id="bus4")]).drop(columns=["drive_voltage"])  # fmt: skip
+    blocks = blocks.astype({"speed": object})
+    blocks.iloc[7, blocks.columns.get_loc("speed")] = "abc"
+    blocks.iloc[9, blocks.columns.get_loc("vehicle_id")] = ""
+    blocks.to_csv(tmp_path / "e.csv", index=False)
+    return [tmp_path / "a.parquet", tmp_path / "b.csv", tmp_path / "c.csv.gz", tmp_path / "e.csv"]
+
+
+def test_chunks_are_read_telemetrys_rows_in_its_order(tmp_path: Path) -> None:
+    files = _messy_files(tmp_path)
+    whole = read_telemetry(files)
+    with open_telemetry(files, unit_rows=128, chunk_rows=200) as stream:
+        assert stream.present == whole.present
+        assert stream.rows == whole.report.rows_read
+        chunks = list(stream.chunks())
+        report = stream.report
+    assert len(chunks) > 10  # many small time windows ...
+    ends = [c.frame["time"].iloc[-1] for c in chunks]
+    starts = [c.frame["time"].iloc[0] for c in chunks]
+    assert all(s > e for s, e in zip(starts[1:], ends[:-1], strict=True))  # ... in order
+    got = pd.concat([c.frame for c in chunks], ignore_index=True)
+    pd.testing.assert_frame_equal(got, whole.frame)
+    assert report.to_dict() == whole.report.to_dict()
+    assert report.reordered > 0 and report.conflicting_duplicates == 1
+    assert report.dropped_duplicates > 0 and report.dropped_no_vehicle == 1
+    assert report.unparseable == {"speed": 1}
+
+
+def test_a_shuffled_file_still_comes_out_sorted(tmp_path: Path) -> None:
+    a = make_day("bus1", n_trips=1, dt=1.0, t0=T0)
+    a.sample(frac=1.0, random_state=1).to_csv(tmp_path / "s.csv", index=False)
+    whole = read_telemetry([tmp_path / "s.csv"])
+    with open_telemetry([tmp_path / "s.csv"], unit_rows=50, chunk_rows=60) as stream:
+        got = pd.concat([c.frame for c in stream.chunks()], ignore_index=True)
+    pd.testing.assert_frame_equal(got, whole.frame)
+    assert stream.report.reordered == whole.report.reordered > 0
+
+
+def test_day_views_split_like_the_table(tmp_path: Path) -> None:
+    frames = [make_day("bus1", n_trips=1, dt=1.0, t0=T0 + d * 86_400.0) for d in range(3)]
+    pd.concat(frames).to_parquet(tmp_path / "d.parquet", index=False)
+    whole = read_telemetry([tmp_path / "d.parquet"])
+    with open_telemetry([tmp_path / "d.parquet"], unit_rows=100) as stream:
+        days = stream.split_by_day()
+        expected = whole.split_by_day()
+        assert list(days) == list(expected)
+        for key, view in days.items():
+            got = pd.concat([c.frame for c in view.chunks()], ignore_index=True)
+            pd.testing.assert_frame_equal(got, expected[key].frame)
+        last_two = type(stream).concat([days[k] for k in list(days)[1:]])
+        got = pd.concat([c.frame for c in last_two.chunks()], ignore_index=True)
+        assert len(got) == sum(len(expected[k]) for k in list(expected)[1:])
+
+
+def test_bad_files_fail_before_any_work(tmp_path: Path) -> None:
+    good = tmp_path / "good.csv"
+    make_day("bus1", n_trips=1, dt=1.0).to_csv(good, index=False)
+    bad = tmp_path / "bad.csv"
+    make_day("bus1", n_trips=1, dt=1.0).drop(columns=["lat"]).to_csv(bad, index=False)
+    with pytest.raises(TelemetryError, match="lacks required columns: lat"):
+        open_telemetry([good, bad])
+    with pytest.raises(TelemetryError, match="does not exist"):
+        open_telemetry([good, tmp_path / "missing.parquet"])
+    with pytest.raises(TelemetryError, match="no telemetry files"):
+        open_telemetry([])
+
+
+def test_a_file_pyarrow_cannot_decode_is_read_by_the_c_engine(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.csv"
+    frame = make_day("bus1", n_trips=1, dt=1.0)
+    frame["route_id"] = "401"
+    text = frame.to_csv(index=False).encode()
+    text = text.replace(b",401,", b",4\xe901,", 1)  # one invalid UTF-8 byte
+    path.write_bytes(text)
+    whole = read_telemetry([path])
+    with open_telemetry([path], unit_rows=100) as stream:
+        got = pd.concat([c.frame for c in stream.chunks()], ignore_index=True)
+    pd.testing.assert_frame_equal(got, whole.frame)
+    assert stream.report.files[0].engine == "c" == whole.report.files[0].engine
