@@ -71,9 +71,9 @@ from busenergy.telemetry.readers import (
 )
 
 #: Rows per unit of the merge (a slice of a row group) [1].
-UNIT_ROWS = 65_536
+UNIT_ROWS = 16_384
 #: Rows a chunk gathers before it is handed on (chunks end at a time boundary) [1].
-CHUNK_ROWS = 100_000
+CHUNK_ROWS = 20_000
 #: Bytes per parsed CSV block [B].
 CSV_BLOCK_BYTES = 4 << 20
 
@@ -527,6 +527,7 @@ def open_telemetry(
                 )
         if progress is not None and csv_bytes:
             progress(csv_bytes, csv_bytes)
+        pa.default_memory_pool().release_unused()
     except BaseException:
         tmp.cleanup()
         raise
@@ -780,6 +781,7 @@ class TelemetryStream:
             counts["dropped_duplicates"] += found["dropped_duplicates"]
             counts["conflicting_duplicates"] += found["conflicting_duplicates"]
             counts["rows_kept"] += len(frame)
+            pa.default_memory_pool().release_unused()  # Arrow's pool keeps what it freed
             return TelemetryTable(frame, self.present, ReadReport(rows_kept=len(frame)))
 
         try:
