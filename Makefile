@@ -61,6 +61,7 @@ demo: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_engine.py
+	$(BIN)/python benchmarks/bench_memory.py
 
 # the live service under load: a simulated fleet published at 10 Hz per bus, per transport
 bench-live: install

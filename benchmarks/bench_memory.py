@@ -82,8 +82,9 @@ def run_scale(
     out: dict[str, tuple[float, float, int]] = {}
     steps: list[tuple[str, list[str]]] = []
     for route in ("401-A", "401-B"):  # the replay needs both profiles
-        steps.append((f"profile build {route}", [*cli, "profile", "build", "--routes", routes,
-                      "--route", route, "--store", str(store), "--report", str(work), tel]))  # fmt: skip
+        build = [*cli, "profile", "build", "--routes", routes, "--route", route]
+        steps.append((f"profile build {route}", [*build, "--store", str(store), "--report",
+                      str(work), tel]))  # fmt: skip
     if "replay" in commands:
         steps.append(("replay", [*cli, "replay", "--routes", routes, "--store", str(store),
                       "--out", str(work / "predictions.csv"), "--trips", str(work / "trips.csv"),

@@ -88,7 +88,7 @@ def _open(files: list[Path]) -> Any:
 
     if not files:
         raise UsageFailure("no telemetry files given")
-    bar, update = _progress("reading CSV [B]")
+    bar, update = _progress("reading CSV (bytes)")
     with bar:
         return open_telemetry(files, progress=update)
 

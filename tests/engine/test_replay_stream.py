@@ -71,7 +71,7 @@ def test_streamed_replay_equals_whole_table_replay(tmp_path: Path) -> None:
                     routes,
                     store,
                     EngineSettings(),
-                    progress=lambda d, t: seen.append(d),
+                    progress=lambda d, t, seen=seen: seen.append(d),
                     on_trips=ended.extend,
                 )
             )
@@ -117,8 +117,9 @@ def _predictions(n: int) -> list[Prediction]:
         rows.append(
             Prediction(
                 *[
-                    f"v{i % 3}" if c in ("vehicle_id", "route_id", "trip") else
-                    (i if c == "checks" else v / 3.0)
+                    f"v{i % 3}"
+                    if c in ("vehicle_id", "route_id", "trip")
+                    else (i if c == "checks" else v / 3.0)
                     for c, v in zip(PREDICTION_COLUMNS, values, strict=True)
                 ]
             )  # fmt: skip

@@ -74,7 +74,7 @@ from busenergy.telemetry.readers import (
 UNIT_ROWS = 16_384
 #: Rows a chunk gathers before it is handed on (chunks end at a time boundary) [1].
 CHUNK_ROWS = 20_000
-#: Bytes per parsed CSV block [B].
+#: Bytes per parsed CSV block [bytes].
 CSV_BLOCK_BYTES = 4 << 20
 
 _QUARTER_HOUR_S = 900.0
