@@ -86,6 +86,7 @@ def test_day_views_split_like_the_table(tmp_path: Path) -> None:
         for key, view in days.items():
             got = pd.concat([c.frame for c in view.chunks()], ignore_index=True)
             pd.testing.assert_frame_equal(got, expected[key].frame)
+            assert view.report.rows_read == view.report.rows_kept == len(expected[key])
         last_two = type(stream).concat([days[k] for k in list(days)[1:]])
         got = pd.concat([c.frame for c in last_two.chunks()], ignore_index=True)
         assert len(got) == sum(len(expected[k]) for k in list(expected)[1:])

@@ -690,6 +690,7 @@ class TelemetryStream:
         """
         files = self._files
         lo, hi = self.window
+        windowed = not (math.isinf(lo) and math.isinf(hi))
         heap: list[tuple[float, int, int, int]] = []
         for f in files:
             for rg, first, _, t_min, _t_max in (u for u in f.units if self._in_window(u)):
@@ -731,14 +732,17 @@ class TelemetryStream:
                     for c, n in n_bad.items():
                         counts_f[c] = counts_f.get(c, 0) + n
                         ex_f.setdefault(c, examples[c])
-                counts["rows_read"] += part.num_rows
                 vid = frame["vehicle_id"].to_numpy()
                 t = frame["time"].to_numpy()
                 no_vehicle = vid == ""
                 bad_time = ~np.isfinite(t) & ~no_vehicle
-                counts["dropped_no_vehicle"] += int(no_vehicle.sum())
-                counts["dropped_bad_time"] += int(bad_time.sum())
-                keep = ~(no_vehicle | bad_time) & (t >= lo) & (t < hi)
+                in_window = (t >= lo) & (t < hi)
+                # a view counts the rows of its window (a row without a time: no window's)
+                counted = in_window if windowed else np.ones(len(t), dtype=bool)
+                counts["rows_read"] += int(counted.sum())
+                counts["dropped_no_vehicle"] += int((no_vehicle & counted).sum())
+                counts["dropped_bad_time"] += int((bad_time & counted).sum())
+                keep = ~(no_vehicle | bad_time) & in_window
                 if not keep.all():
                     frame = frame.loc[keep]
                     t = t[keep]
