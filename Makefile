@@ -61,6 +61,7 @@ demo: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_engine.py
+	$(BIN)/python benchmarks/bench_memory.py
 
 # a worker group (serve --group) under load: 1 and 2 workers, takeover, a 10,000-bus model
 bench-scale: install
