@@ -498,6 +498,10 @@ def replay_cmd(
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
+        if engine == "batch":  # numba's start-up overlaps the imports, store and reading
+            from busenergy.engine.batch import warm_up_in_background
+
+            warm_up_in_background()
         from busenergy.engine import EngineSettings, replay
         from busenergy.engine.learning import ALREADY_STORED
         from busenergy.engine.replay import trips_frame

@@ -195,6 +195,22 @@ def test_import_does_not_load_numba():
     assert out.stdout.strip() == "False"
 
 
+def test_warm_up_in_background_skips_scipy_for_numba_only():
+    # numba's start-up in a thread, without its scipy BLAS probe; scipy still imports after
+    code = (
+        "import sys\n"
+        "from busenergy.engine.batch import warm_up_in_background\n"
+        "t = warm_up_in_background()\n"
+        "assert warm_up_in_background() is t\n"
+        "t.join()\n"
+        "print('numba' in sys.modules, 'scipy.linalg' in sys.modules)\n"
+        "import scipy.linalg.cython_blas\n"
+        "print('scipy.linalg' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "False", "True"]
+
+
 def test_every_setting_is_supported():
     for est in ("kalman", "rls", "nlms", "lms"):
         assert unsupported(EngineSettings(estimator=est)) is None

@@ -227,6 +227,9 @@ class BatchFleet:
                 f"the batch kernel cannot run these settings: {why}; use the per-sample "
                 "engine (busenergy.engine.fleet.Fleet, --engine sample)"
             )
+        from busenergy.engine.batch import warm_up
+
+        warm_up()  # numba's start-up (waits for warm_up_in_background's thread, if any)
         self.routes = routes
         self.settings = settings
         self.has_drivetrain = has_drivetrain
