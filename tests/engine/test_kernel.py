@@ -203,7 +203,7 @@ def test_warm_up_in_background_skips_scipy_for_numba_only():
         "t = warm_up_in_background()\n"
         "assert warm_up_in_background() is t\n"
         "t.join()\n"
-        "print('numba' in sys.modules, 'scipy.linalg' in sys.modules)\n"
+        "print('numba' in sys.modules, any(m.startswith('scipy.linalg') for m in sys.modules))\n"
         "import scipy.linalg.cython_blas\n"
         "print('scipy.linalg' in sys.modules)\n"
     )

@@ -24,11 +24,12 @@ _warm_thread: threading.Thread | None = None
 
 
 class _NoBlasForThisThread(importlib.abc.MetaPathFinder):
-    """Refuse ``scipy.linalg.cython_blas`` to one thread (numba's start-up probe of it).
+    """Refuse ``scipy.linalg`` to one thread (numba's start-up probe of its BLAS).
 
     numba's numpy support probes at start-up whether scipy's BLAS is there (for
-    ``np.dot`` and friends, which the kernel does not use); with scipy installed that
-    imports ``scipy.linalg`` (about 0.2 s). Refused, numba records "no BLAS" for this
+    ``np.dot`` and friends, which the kernel does not use) by importing
+    ``scipy.linalg.cython_blas``, that is all of ``scipy.linalg`` first (about 0.2-0.3 s).
+    Refused at ``scipy.linalg``, numba records "no BLAS" for this
     process: numba code using BLAS would not compile here, and there is none in busenergy.
     Other threads, and this one after the warm-up, import scipy as usual.
     """
@@ -39,7 +40,7 @@ class _NoBlasForThisThread(importlib.abc.MetaPathFinder):
     def find_spec(
         self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
     ) -> None:
-        if fullname == "scipy.linalg.cython_blas" and threading.get_ident() == self.ident:
+        if fullname == "scipy.linalg" and threading.get_ident() == self.ident:
             raise ImportError("busenergy's batch kernel does not use BLAS")
         return None
 
@@ -53,7 +54,7 @@ def warm_up() -> None:
     (numba's global compiler lock).
     """
     finder = _NoBlasForThisThread(threading.get_ident())
-    blocked = "scipy.linalg.cython_blas" not in sys.modules
+    blocked = "scipy.linalg" not in sys.modules
     if blocked:
         sys.meta_path.insert(0, finder)
     try:
