@@ -58,3 +58,34 @@ def test_failure_leaves_no_file(tmp_path):
         w.write([row(1.0)])
         raise RuntimeError("boom")
     assert not path.exists() and not (tmp_path / "pred.csv.tmp").exists()
+
+
+@pytest.mark.parametrize("name", ["pred.csv", "pred.parquet"])
+def test_background_writer_writes_the_same_file(tmp_path, name):
+    from busenergy.output import prediction_writer
+
+    paths = []
+    for background in (False, True):
+        path = tmp_path / ("bg-" if background else "fg-") / name
+        path.parent.mkdir()
+        with prediction_writer(path, background=background) as w:
+            for k in range(7):  # more batches than the writer holds: write waits
+                w.write([row(k + 0.1 * j, trip=f"T-A-bus1-{k:06d}") for j in range(50)])
+        assert w.rows == 350
+        assert not path.with_name(name + ".tmp").exists()
+        paths.append(path)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+
+
+def test_background_write_error_is_raised_and_leaves_no_file(tmp_path, monkeypatch):
+    path = tmp_path / "pred.csv"
+
+    def fail(self, batch):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(PredictionCsvWriter, "_prepare", fail)
+    with pytest.raises(OSError, match="disk full"):
+        with PredictionCsvWriter(path, background=True) as w:
+            for _ in range(5):  # the error surfaces in a later write or on exit
+                w.write([row(1.0)])
+    assert not path.exists() and not (tmp_path / "pred.csv.tmp").exists()

@@ -522,7 +522,7 @@ def replay_cmd(
         # the store is opened before the (long) read, so that a bad store fails at once
         with open_store(store) as st, _open(files) as source:
             with (
-                prediction_writer(out_path) as writer,
+                prediction_writer(out_path, background=True) as writer,
                 TripsCsvWriter(trips, skipped_flag=ALREADY_STORED) as trip_rows,
             ):
                 bar, update = _progress("replay")

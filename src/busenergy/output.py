@@ -68,13 +68,42 @@ def _as_batch(rows: Sequence[Prediction] | pa.RecordBatch) -> pa.RecordBatch:
 
 
 class _PredictionWriter:
-    """Context manager: ``write(batch)`` appends; the file appears on clean exit."""
+    """Context manager: ``write(batch)`` appends; the file appears on clean exit.
 
-    def __init__(self, path: Path) -> None:
+    With ``background=True`` the batches are formatted and written by a thread of this
+    writer while the caller goes on (pyarrow's CSV and Parquet writers release the GIL):
+    at most ``BACKGROUND_DEPTH`` batches wait (memory stays bounded), a write error is
+    raised by the next ``write`` or on exit, and the file still appears only on a clean
+    exit, after the last batch.
+    """
+
+    #: Batches a background writer holds at most before ``write`` waits [1].
+    BACKGROUND_DEPTH = 2
+
+    def __init__(self, path: Path, background: bool = False) -> None:
         self.path = Path(path)
         self.tmp = self.path.with_name(self.path.name + ".tmp")
         self.rows = 0
         self._writer: Any = None
+        self._background = background
+        self._queue: Any = None
+        self._thread: Any = None
+        self._error: BaseException | None = None
+
+    def _drain(self) -> None:
+        while True:
+            batch = self._queue.get()
+            if batch is None:
+                return
+            if self._error is None:
+                try:
+                    self._writer.write_batch(self._prepare(batch))
+                except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+                    self._error = exc
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            raise self._error
 
     def _open(self) -> Any:  # pragma: no cover - each writer opens its own
         raise NotImplementedError
@@ -84,6 +113,15 @@ class _PredictionWriter:
 
     def __enter__(self) -> _PredictionWriter:
         self._writer = self._open()
+        if self._background:
+            import queue
+            import threading
+
+            self._queue = queue.Queue(maxsize=self.BACKGROUND_DEPTH)
+            self._thread = threading.Thread(
+                target=self._drain, name="busenergy-prediction-writer", daemon=True
+            )
+            self._thread.start()
         return self
 
     def write(self, rows: Sequence[Prediction] | pa.RecordBatch) -> None:
@@ -91,7 +129,11 @@ class _PredictionWriter:
         batch = _as_batch(rows)
         if batch.num_rows == 0:
             return
-        self._writer.write_batch(self._prepare(batch))
+        if self._thread is not None:
+            self._raise_error()
+            self._queue.put(batch)
+        else:
+            self._writer.write_batch(self._prepare(batch))
         self.rows += batch.num_rows
 
     def __exit__(
@@ -100,8 +142,15 @@ class _PredictionWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
         if self._writer is not None:
             self._writer.close()
+        if exc_type is None and self._error is not None:
+            self.tmp.unlink(missing_ok=True)
+            raise self._error
         if exc_type is None:
             self.tmp.replace(self.path)
         else:
@@ -117,6 +166,8 @@ class PredictionCsvWriter(_PredictionWriter):
     ----------
     path : Path
         The predictions CSV to write (replaced atomically).
+    background : bool
+        Format and write in a thread of the writer (at most two batches held).
     """
 
     def _open(self) -> Any:
@@ -138,6 +189,8 @@ class PredictionParquetWriter(_PredictionWriter):
     ----------
     path : Path
         The predictions Parquet file to write (replaced atomically).
+    background : bool
+        Format and write in a thread of the writer (at most two batches held).
     """
 
     def _open(self) -> Any:
@@ -146,11 +199,14 @@ class PredictionParquetWriter(_PredictionWriter):
         return pq.ParquetWriter(str(self.tmp), PREDICTION_SCHEMA)
 
 
-def prediction_writer(path: Path) -> _PredictionWriter:
-    """The predictions writer for ``path``: Parquet for ``.parquet``, else CSV."""
+def prediction_writer(path: Path, background: bool = False) -> _PredictionWriter:
+    """The predictions writer for ``path``: Parquet for ``.parquet``, else CSV.
+
+    ``background`` writes in a thread of the writer (see :class:`PredictionCsvWriter`).
+    """
     if Path(path).name.lower().endswith(".parquet"):
-        return PredictionParquetWriter(path)
-    return PredictionCsvWriter(path)
+        return PredictionParquetWriter(path, background)
+    return PredictionCsvWriter(path, background)
 
 
 class TripsCsvWriter:
