@@ -192,18 +192,21 @@ def batch_rates(table, routes, store, settings) -> dict[str, float]:
         spent[0] += CLOCK() - t0
         return ret
 
-    def one_run() -> tuple[float, float, int]:
-        fleet = batch_fleet.BatchFleet(routes, copy.deepcopy(store), settings, True)
+    def one_run(with_start: bool = False) -> tuple[float, float, int]:
+        data = copy.deepcopy(store)
+        t_start = CLOCK()  # BatchFleet() runs numba's start-up (batch.warm_up) once
+        fleet = batch_fleet.BatchFleet(routes, data, settings, True)
         rows = [0]
         spent[0] = 0.0
-        t0 = CLOCK()
+        t0 = t_start if with_start else CLOCK()
         fleet.feed(table, on_batch=lambda b: rows.__setitem__(0, rows[0] + b.num_rows))
         fleet.finish()
         return CLOCK() - t0, spent[0], rows[0]
 
     kn.run = timed
     try:
-        first, _, _ = one_run()  # compiles, or loads the cached machine code
+        # numba's start-up plus the first call: compiles, or loads the cached machine code
+        first, _, _ = one_run(with_start=True)
         runs = [one_run() for _ in range(3)]
     finally:
         kn.run = inner
@@ -356,7 +359,7 @@ def main() -> None:
     print(f"per-sample Fleet.feed:      {br['sample_fleet']:12,.0f} samples/s per core")
     print(f"ratio kernel/per-sample:    {br['kernel'] / br['sample_fleet']:12,.1f} x")
     print(f"ratio BatchFleet/Fleet:     {br['batch_fleet'] / br['sample_fleet']:12,.1f} x")
-    print(f"first call (JIT or cache):  {br['first_s']:12,.2f} s")
+    print(f"first run (numba start-up, JIT or cache): {br['first_s']:.2f} s (whole first feed)")
     if args.command_trips > 0:
         ct = command_times(args.command_trips, args.keep)
         print()
