@@ -20,8 +20,8 @@ def _with_web() -> None:
 
     original = api.create_app
 
-    def create_app(service: Any, settings: Any = None) -> Any:
-        app = original(service, settings)
+    def create_app(service: Any, settings: Any = None, **options: Any) -> Any:
+        app = original(service, settings, **options)
         if not any(getattr(r, "path", None) == "/static" for r in app.routes):
             mount_web(app, service)
         return app
