@@ -498,6 +498,10 @@ def replay_cmd(
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
+        if engine == "batch":  # numba's start-up overlaps the imports, store and reading
+            from busenergy.engine.batch import warm_up_in_background
+
+            warm_up_in_background()
         from busenergy.engine import EngineSettings, replay
         from busenergy.engine.learning import ALREADY_STORED
         from busenergy.engine.replay import trips_frame
@@ -518,7 +522,7 @@ def replay_cmd(
         # the store is opened before the (long) read, so that a bad store fails at once
         with open_store(store) as st, _open(files) as source:
             with (
-                prediction_writer(out_path) as writer,
+                prediction_writer(out_path, background=True) as writer,
                 TripsCsvWriter(trips, skipped_flag=ALREADY_STORED) as trip_rows,
             ):
                 bar, update = _progress("replay")
