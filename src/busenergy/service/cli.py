@@ -320,6 +320,7 @@ def serve_cmd(
 
                 cluster = ClusterSettings(
                     group=group,
+                    prefix=subject_prefix,
                     partitions=partitions,
                     worker_id=worker_id,
                     lease_s=lease,

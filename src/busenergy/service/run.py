@@ -149,6 +149,11 @@ class ServeConfig:
                     f"--group needs a shared PostgreSQL store (--store postgresql://...), "
                     f"not {self.store!r}: every worker stores trips and profiles there"
                 )
+            if self.cluster.prefix != self.subject_prefix:
+                raise InputError(
+                    f"the group's subject prefix {self.cluster.prefix!r} differs from "
+                    f"--subject-prefix {self.subject_prefix!r}; give one --subject-prefix"
+                )
         if not self.store:
             raise InputError("--store is empty; give a SQLite file or a postgresql:// URL")
         if not 0 <= self.port <= 65535:
@@ -238,8 +243,11 @@ def _make_transports(config: ServeConfig, guard: IngestGuard) -> list[tuple[str,
     if config.cluster is not None and config.nats_url is not None:
         from busenergy.service.cluster.worker import ClusterWorker
 
-        label = f"JetStream {config.nats_url} (group {config.cluster.group})"
-        out.append((label, ClusterWorker(config.nats_url, config.cluster)))
+        label = f"JetStream {redact_url(config.nats_url)} (group {config.cluster.group})"
+        worker = ClusterWorker(
+            config.nats_url, config.cluster, auth=config.broker_auth, guard=guard
+        )
+        out.append((label, worker))
     elif config.nats_url is not None:
         from busenergy.service.transports import nats as nats_transport
 

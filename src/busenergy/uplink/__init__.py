@@ -89,7 +89,7 @@ def open_uplink(
     if parts.scheme == "jetstream":  # a worker group's stream (busenergy serve --group)
         from busenergy.service.cluster.uplink import JetStreamUplink
 
-        return JetStreamUplink(url, ack_timeout_s=ack_timeout_s)
+        return JetStreamUplink(url, ack_timeout_s=ack_timeout_s, prefix=prefix, auth=auth)
     if parts.scheme in ("nats", "tls"):
         from busenergy.uplink.nats import NatsUplink
 

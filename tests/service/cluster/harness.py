@@ -39,7 +39,9 @@ NATS_SERVER = shutil.which("nats-server")
 class NatsServer:
     """``nats-server -js`` with file storage in ``folder``, the group's mapping, on a free port."""
 
-    def __init__(self, folder: Path, partitions: int) -> None:
+    def __init__(
+        self, folder: Path, partitions: int, prefix: str = "busenergy", extra_conf: str = ""
+    ) -> None:
         assert NATS_SERVER is not None, "nats-server is not installed (scripts/services.sh)"
         self.folder = folder
         self.port = free_port()
@@ -48,7 +50,7 @@ class NatsServer:
         conf.write_text(
             f"listen: 127.0.0.1:{self.port}\n"
             f'jetstream {{ store_dir: "{folder / "js"}" }}\n'
-            "max_payload: 8MB\n" + server_mapping(partitions)
+            "max_payload: 8MB\n" + server_mapping(partitions, prefix) + extra_conf
         )
         self.conf = conf
         self.proc: subprocess.Popen[bytes] | None = None
@@ -77,8 +79,10 @@ class NatsServer:
 
 
 @contextlib.contextmanager
-def nats_server(folder: Path, partitions: int) -> Iterator[NatsServer]:
-    server = NatsServer(folder, partitions)
+def nats_server(
+    folder: Path, partitions: int, prefix: str = "busenergy", extra_conf: str = ""
+) -> Iterator[NatsServer]:
+    server = NatsServer(folder, partitions, prefix, extra_conf)
     server.start()
     try:
         yield server
@@ -264,6 +268,7 @@ async def publish(
     extra_ids: dict[int, str] | None = None,
     on_progress: Callable[[int], Any] | None = None,
     retry_s: float = 60.0,
+    prefix: str = "busenergy",
 ) -> None:
     """Publish the batches in order into the stream (retrying while NATS is away).
 
@@ -274,7 +279,7 @@ async def publish(
     from busenergy.uplink.protocol import UplinkError
     from busenergy.wire import encode_batch
 
-    up = JetStreamUplink(url.replace("nats://", "jetstream://"), ack_timeout_s=2.0)
+    up = JetStreamUplink(url.replace("nats://", "jetstream://"), ack_timeout_s=2.0, prefix=prefix)
     try:
         for i, b in enumerate(batches):
             payload = encode_batch(b)
@@ -285,7 +290,7 @@ async def publish(
                     if extra_ids and i in extra_ids:
                         js = await up._connection()
                         await js.publish(
-                            f"busenergy.telemetry.{b.vehicle_id}",
+                            f"{prefix}.telemetry.{b.vehicle_id}",
                             payload,
                             headers={"Nats-Msg-Id": extra_ids[i]},
                         )

@@ -139,10 +139,11 @@ def run_group(
     worker_args: tuple[str, ...] = (),
     batches: Callable[[str, list[TelemetryBatch]], list[TelemetryBatch]] | None = None,
     extra_ids: Callable[[str, list[TelemetryBatch]], dict[int, str]] | None = None,
+    prefix: str = "busenergy",
 ) -> Run:
     """The fleet through two workers; ``fault(ctx, i, n)`` runs after each published batch."""
     tmp.mkdir(parents=True, exist_ok=True)
-    with pg_database(pg_base_url) as db_url, nats_server(tmp, PARTITIONS) as nats:
+    with pg_database(pg_base_url) as db_url, nats_server(tmp, PARTITIONS, prefix) as nats:
         with open_store(db_url) as store:
             build_profiles(store, routes, history_day)
         host, port = "127.0.0.1", 5432
@@ -166,6 +167,8 @@ def run_group(
             "25",
             "--checkpoint-interval",
             "0.5",
+            "--subject-prefix",
+            prefix,
             *worker_args,
         ]
         workers = [Worker(f"w{k}", args, tmp / f"w{k}.log") for k in range(2)]
@@ -201,7 +204,7 @@ def run_group(
                         if asyncio.iscoroutine(r):
                             await r
 
-                asyncio.run(publish(nats.url, bs, extra_ids=ids, on_progress=step))
+                asyncio.run(publish(nats.url, bs, extra_ids=ids, on_progress=step, prefix=prefix))
 
                 def stored(vid: str = vid) -> bool:
                     with open_store(db_url) as s:
@@ -405,3 +408,57 @@ def test_slow_worker_is_fenced(baseline, tmp_path, pg_base_url, routes, history_
     run = run_group(tmp_path, pg_base_url, routes_file, routes, history_day, days, fault)
     assert_same(run, base)
     assert sum(h["cluster"]["lost"] for h in run.health) >= 1
+
+
+def test_hostile_messages_under_a_prefix(
+    baseline, tmp_path, pg_base_url, routes, history_day, days
+):
+    """The group under its own subject prefix; hostile bytes published straight into the
+    stream mid-trip (garbage, a batch of bus2 on bus1's subject, an over-limit message) go
+    to the prefix's dead letters, counted and terminated; the worker keeps going and the
+    trips equal the baseline's."""
+    import nats as nats_py
+
+    from busenergy.wire import encode_batch
+
+    base, routes_file = baseline
+    prefix = "t11hostile"
+    other = batches_of(days["bus2"], boot_id="boot-bus2")[5]
+    hostile = [
+        b"\x0a\xff\xff\xff\xff\x0fnot a batch",
+        encode_batch(other),
+        b"\x00" * 70_000,  # over the default 65536-byte limit
+    ]
+    letters: list[str] = []
+
+    async def inject(ctx: Ctx) -> None:
+        nc = await nats_py.connect(ctx.nats.url)
+        try:
+            sub = await nc.subscribe(f"{prefix}.deadletter.>")
+            js = nc.jetstream()
+            for k, data in enumerate(hostile):
+                await js.publish(
+                    f"{prefix}.telemetry.bus1", data, headers={"Nats-Msg-Id": f"hostile-{k}"}
+                )
+            deadline = time.monotonic() + 20
+            while len(letters) < len(hostile) and time.monotonic() < deadline:
+                try:
+                    msg = await sub.next_msg(timeout=1.0)
+                except nats_py.errors.TimeoutError:
+                    continue
+                letters.append(msg.subject.rsplit(".", 1)[-1])
+        finally:
+            await nc.close()
+
+    def fault(ctx: Ctx, i: int, n: int) -> Any:
+        if ctx.vehicle == "bus1" and i == n // 3:
+            return inject(ctx)
+        return None
+
+    run = run_group(
+        tmp_path, pg_base_url, routes_file, routes, history_day, days, fault, prefix=prefix
+    )
+    assert_same(run, base)
+    assert sorted(letters) == ["malformed", "too_large", "wrong_vehicle"]
+    assert sum(h["cluster"]["dead_letters"] for h in run.health) == len(hostile)
+    assert all(h["status"] == "ok" for h in run.health)

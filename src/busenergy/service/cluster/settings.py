@@ -3,7 +3,8 @@
 Names (``P`` the subject prefix, ``busenergy`` by default; ``G`` the group):
 
 =======================  ==================================================================
-stream                   ``BUSENERGY_TELEMETRY`` over ``P.telemetry.>``, file storage,
+stream                   ``BUSENERGY_TELEMETRY`` (prefix ``busenergy``; else
+                         ``BUSENERGY_TELEMETRY_P``) over ``P.telemetry.>``, file storage,
                          deduplicated by ``Nats-Msg-Id`` (``vehicle/boot/seq``) within
                          ``duplicate_window_s``, messages kept ``max_age_s``
 partition subject        ``P.telemetry.<vehicle_id>.<n>``: the NATS server maps every
@@ -26,8 +27,11 @@ from dataclasses import dataclass
 
 from busenergy.errors import InputError
 
-#: Name of the JetStream stream of telemetry.
+#: Name of the JetStream stream of telemetry (of the default subject prefix).
 STREAM = "BUSENERGY_TELEMETRY"
+
+#: The default first token of the subjects (``--subject-prefix``).
+DEFAULT_PREFIX = "busenergy"
 
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
@@ -75,7 +79,9 @@ class ClusterSettings:
     state_period_s : float
         Period of publishing the owned vehicles' states to the vehicles bucket [s].
     prefix : str
-        First token of the subjects and of the bucket names.
+        First token of the subjects and of the bucket names (``--subject-prefix``): groups
+        under different prefixes share a NATS server without seeing each other's streams,
+        buckets or subjects.
     """
 
     group: str
@@ -117,8 +123,18 @@ class ClusterSettings:
             raise InputError("duplicate_window_s must be > 0 s and max_age_s >= it")
         if self.fetch_batch < 1 or not self.state_period_s > 0.0:
             raise InputError("fetch_batch must be >= 1 and state_period_s > 0 s")
-        if not re.fullmatch(r"[a-z0-9]+", self.prefix):
-            raise InputError(f"subject prefix {self.prefix!r}: use lower-case letters and digits")
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", self.prefix):
+            raise InputError(
+                f"--subject-prefix {self.prefix!r}: use 1-32 letters, digits, '-' or '_' "
+                "(it is a subject token and part of stream and bucket names)"
+            )
+
+    @property
+    def stream(self) -> str:
+        """The JetStream stream of the prefix's telemetry."""
+        if self.prefix == DEFAULT_PREFIX:
+            return STREAM
+        return f"{STREAM}_{self.prefix}"
 
     @property
     def stream_subjects(self) -> str:

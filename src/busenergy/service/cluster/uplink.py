@@ -1,7 +1,8 @@
 """The JetStream uplink: telemetry stored in the group's stream, the stream's ack as the ack.
 
 ``busenergy publish --to jetstream://HOST:PORT`` and the benchmarks send through it. Each
-telemetry batch is published with ``js.publish`` on ``busenergy.telemetry.<vehicle_id>``
+telemetry batch is published with ``js.publish`` on ``P.telemetry.<vehicle_id>`` (``P``:
+``--subject-prefix``, ``busenergy`` by default)
 and the header ``Nats-Msg-Id: <vehicle_id>/<boot_id>/<seq>``: the stream stores it once
 (a batch sent again within the stream's duplicate window is answered ``duplicate``) and
 answers once it is stored (file storage), so ``accepted`` means durable. Which worker
@@ -15,7 +16,15 @@ import logging
 from typing import TYPE_CHECKING
 from urllib.parse import urlsplit, urlunsplit
 
-from busenergy.uplink.protocol import Ack, UplinkError, check_kind, nats_subject
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
+from busenergy.uplink.protocol import (
+    PREFIX,
+    Ack,
+    UplinkError,
+    check_kind,
+    check_prefix,
+    nats_subject,
+)
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
@@ -35,13 +44,21 @@ class JetStreamUplink:
     Parameters
     ----------
     url : str
-        ``jetstream://HOST:PORT`` (or ``nats://HOST:PORT``) of a server of the group.
+        ``jetstream://HOST:PORT`` (or ``nats://HOST:PORT``; ``jetstream://USER:PASSWORD@...``
+        for user/password) of a server of the group.
     ack_timeout_s : float
         Time to wait for the stream's ack [s].
     connect_timeout_s : float
         Time for each connection attempt [s].
     name : str
         Connection name shown by the server's monitoring.
+    prefix : str
+        First token of the subjects (``--subject-prefix``; the group's).
+    auth : BrokerAuth
+        The bus's NATS credentials (its NKey seed, user/password), TLS (``tls_ca``, a
+        client certificate) and inbox prefix (:mod:`busenergy.uplink.auth`).
+    tls : bool
+        Require TLS (also implied by ``auth.tls_ca`` or a client certificate).
     """
 
     #: One connection: messages are stored in the order sent.
@@ -53,6 +70,9 @@ class JetStreamUplink:
         ack_timeout_s: float = 5.0,
         connect_timeout_s: float = 2.0,
         name: str = "busenergy-uplink-js",
+        prefix: str = PREFIX,
+        auth: BrokerAuth = NO_AUTH,
+        tls: bool = False,
     ) -> None:
         parts = urlsplit(url)
         if parts.scheme not in ("jetstream", "nats") or not parts.hostname:
@@ -61,8 +81,10 @@ class JetStreamUplink:
             )
         if ack_timeout_s <= 0 or connect_timeout_s <= 0:
             raise ValueError("ack_timeout_s and connect_timeout_s must be > 0")
-        self.url = url
-        self._server = urlunsplit(("nats", parts.netloc, "", "", ""))
+        self.url = redact_url(url)
+        self.prefix = check_prefix(prefix)
+        self.auth = auth
+        self._server = urlunsplit(("tls" if tls else "nats", parts.netloc, "", "", ""))
         self.ack_timeout_s = ack_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.name = name
@@ -79,18 +101,27 @@ class JetStreamUplink:
                 import nats
 
                 try:
-                    self._nc = await nats.connect(
-                        self._server,
-                        name=self.name,
-                        connect_timeout=self.connect_timeout_s,
-                        max_reconnect_attempts=-1,
-                        reconnect_time_wait=0.25,
-                        pending_size=0,
+                    # bounded: nats-py retries a failed TLS handshake or authorisation
+                    nc = await asyncio.wait_for(
+                        nats.connect(
+                            self._server,
+                            name=self.name,
+                            connect_timeout=self.connect_timeout_s,
+                            max_reconnect_attempts=2,
+                            reconnect_time_wait=0.25,
+                            pending_size=0,
+                            **self.auth.nats_options(self._server),
+                        ),
+                        3 * (self.connect_timeout_s + 0.25) + 1.0,
                     )
                 except (TimeoutError, OSError, nats.errors.Error) as exc:
                     raise UplinkError(
-                        f"cannot connect to NATS at {self._server} ({exc or type(exc).__name__})"
+                        f"cannot connect to NATS at {redact_url(self._server)} "
+                        f"({exc or type(exc).__name__}); check the URL and the credentials "
+                        "(--nats-creds / --nats-user / --nats-password)"
                     ) from None
+                nc.options["max_reconnect_attempts"] = -1
+                self._nc = nc
                 self._js = self._nc.jetstream(timeout=self.ack_timeout_s)
             return self._js
 
@@ -113,7 +144,7 @@ class JetStreamUplink:
         from busenergy.wire import WireError, decode_batch
 
         check_kind(kind)
-        subject = nats_subject(kind, vehicle_id)
+        subject = nats_subject(kind, vehicle_id, self.prefix)
         js = await self._connection()
         try:
             if kind != "telemetry":

@@ -54,15 +54,19 @@ from busenergy.service.cluster.checkpoint import (
     sequencer_state,
 )
 from busenergy.service.cluster.service import ClusterService, status_to_json
-from busenergy.service.cluster.settings import STREAM, ClusterSettings, vehicle_key
+from busenergy.service.cluster.settings import ClusterSettings, vehicle_key
+from busenergy.service.security import IngestGuard, attach_guard
 from busenergy.service.transports._common import (
     Outbox,
     TransportStats,
+    dead_letter_sink,
     encode_predictions,
     encode_trip,
     ingest_message,
 )
 from busenergy.service.transports.nats import check_nats_url
+from busenergy.uplink.auth import NO_AUTH, BrokerAuth, redact_url
+from busenergy.uplink.protocol import REJECTED
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
@@ -115,6 +119,10 @@ class WorkerStats:
         Partitions claimed, released and lost (lease taken over) [1].
     restarts : int
         Partitions restarted from their checkpoints after a store failure [1].
+    dead_letters : int
+        Messages of the stream refused by the ingest guard (malformed, too large, a batch
+        of another vehicle than its subject's, implausible): sent to the dead letters and
+        terminated (``AckTerm``, never redelivered) [1].
     """
 
     messages: int = 0
@@ -129,6 +137,7 @@ class WorkerStats:
     releases: int = 0
     lost: int = 0
     restarts: int = 0
+    dead_letters: int = 0
 
 
 class _Owned:
@@ -169,17 +178,42 @@ class ClusterWorker:
     url : str
         The NATS server (``nats://HOST:PORT``).
     settings : ClusterSettings
-        Group name, partitions, leases, checkpoints.
+        Group name, partitions, leases, checkpoints, subject prefix.
     clock : callable, optional
         Wall clock [s].
+    auth : BrokerAuth
+        The worker's NATS credentials and TLS (``--nats-creds``, ``--nats-user`` /
+        ``--nats-password``, ``tls://`` and ``--broker-ca``; :mod:`busenergy.uplink.auth`).
+    guard : IngestGuard, optional
+        Size and plausibility limits and dead letters, shared with the service's other
+        transports. Its rate limits do not apply here: a message in the stream is stored
+        already, and a takeover replays a partition in a burst (limit the rate of a bus
+        with its NATS account instead).
     """
 
     transport = "jetstream"
 
     def __init__(
-        self, url: str, settings: ClusterSettings, clock: Callable[[], float] = time.time
+        self,
+        url: str,
+        settings: ClusterSettings,
+        clock: Callable[[], float] = time.time,
+        *,
+        auth: BrokerAuth = NO_AUTH,
+        guard: IngestGuard | None = None,
     ) -> None:
-        self.url = check_nats_url(url)
+        from dataclasses import replace
+
+        self._url = check_nats_url(url)
+        self.url = redact_url(url)  # in logs and /healthz
+        self.auth = auth
+        self.guard = guard if guard is not None else IngestGuard()
+        # the shared guard's counters and sinks, without its rate limits (see above)
+        self._screen = IngestGuard(
+            replace(self.guard.limits, rate_samples_s=0.0, rate_batches_s=0.0)
+        )
+        self._screen.counts = self.guard.counts
+        self._screen.sinks = self.guard.sinks
         self.settings = settings
         self.worker_id = settings.worker_id or f"{socket.gethostname()[:20]}-{os.getpid()}"
         self.worker_id = "".join(c if c.isalnum() or c in "-_" else "-" for c in self.worker_id)
@@ -203,6 +237,9 @@ class ClusterWorker:
         self._published: dict[str, float] = {}
         self._rewatch = asyncio.Event()
         self._outbox = Outbox("jetstream", self.tstats, 20_000, errors=(OSError, ConnectionError))
+        self._sink = dead_letter_sink(
+            "jetstream", self._outbox, lambda reason: f"{settings.prefix}.deadletter.{reason}", 0
+        )
         self._stopping = False
         # (wall time, seconds from the stream's timestamp to processing) of recent messages
         self._latency: deque[tuple[float, float]] = deque(maxlen=100_000)
@@ -244,25 +281,34 @@ class ClusterWorker:
             log.debug("cluster: nats %s: %s", self.url, exc or type(exc).__name__)
 
         try:
-            self._nc = await nats.connect(
-                self.url,
-                name=f"busenergy-{self.settings.group}-{self.worker_id}",
-                connect_timeout=2.0,
-                reconnect_time_wait=0.5,
-                max_reconnect_attempts=-1,
-                disconnected_cb=on_disconnect,
-                reconnected_cb=on_reconnect,
-                error_cb=on_error,
+            # bounded: nats-py retries a failed TLS handshake or authorisation without end
+            self._nc = await asyncio.wait_for(
+                nats.connect(
+                    self._url,
+                    name=f"busenergy-{self.settings.group}-{self.worker_id}",
+                    connect_timeout=2.0,
+                    reconnect_time_wait=0.5,
+                    max_reconnect_attempts=3,
+                    disconnected_cb=on_disconnect,
+                    reconnected_cb=on_reconnect,
+                    error_cb=on_error,
+                    **self.auth.nats_options(self._url),
+                ),
+                12.0,
             )
         except (TimeoutError, OSError, nats.errors.Error) as exc:
             raise UplinkError(
                 f"cannot connect to NATS at {self.url} ({exc or type(exc).__name__}); "
-                "check that nats-server runs there with JetStream (-js)"
+                "check that nats-server runs there with JetStream (-js), and the credentials "
+                "(--nats-creds / --nats-user / --nats-password)"
             ) from None
+        self._nc.options["max_reconnect_attempts"] = -1
         self._js = self._nc.jetstream(timeout=5.0)
         await self._ensure()
         await self._share_profile_updates(service)
         self._outbox.start(self._publish_output)
+        attach_guard(service, self.guard)
+        self.guard.sinks.append(self._sink)
         service.listeners.append(self)
         from busenergy.service.metrics import register_cluster
 
@@ -317,12 +363,12 @@ class ClusterWorker:
         assert js is not None
         s = self.settings
         try:
-            await js.stream_info(STREAM)
+            await js.stream_info(s.stream)
         except NotFoundError:
             try:
                 await js.add_stream(
                     api.StreamConfig(
-                        name=STREAM,
+                        name=s.stream,
                         subjects=[s.stream_subjects],
                         storage=api.StorageType.FILE,
                         retention=api.RetentionPolicy.LIMITS,
@@ -330,9 +376,9 @@ class ClusterWorker:
                         duplicate_window=s.duplicate_window_s,
                     )
                 )
-                log.info("cluster: created stream %s over %s", STREAM, s.stream_subjects)
+                log.info("cluster: created stream %s over %s", s.stream, s.stream_subjects)
             except BadRequestError:  # another worker created it meanwhile
-                await js.stream_info(STREAM)
+                await js.stream_info(s.stream)
 
         async def bucket(name: str, ttl: float | None) -> KeyValue:
             try:
@@ -376,6 +422,8 @@ class ClusterWorker:
         service = self.service
         if service is not None and self in service.listeners:
             service.listeners.remove(self)
+        if self._sink in self.guard.sinks:
+            self.guard.sinks.remove(self._sink)
         await self._outbox.stop()
         nc, self._nc = self._nc, None
         try:
@@ -519,14 +567,16 @@ class ClusterWorker:
     async def _check_mapping(self) -> None:
         js = self._js
         assert js is not None
-        info = await js.stream_info(STREAM, subjects_filter=f"{self.settings.prefix}.telemetry.*")
+        info = await js.stream_info(
+            self.settings.stream, subjects_filter=f"{self.settings.prefix}.telemetry.*"
+        )
         self.unmapped = sum((info.state.subjects or {}).values())
         if self.unmapped:
             log.error(
                 "cluster: %d messages in stream %s have no partition token: the NATS server "
                 "lacks the mapping of busenergy serve --group (see the README, scale-out)",
                 self.unmapped,
-                STREAM,
+                self.settings.stream,
             )
 
     async def _measure_lag(self) -> None:
@@ -535,7 +585,7 @@ class ClusterWorker:
         for part in list(self.parts.values()):
             if part.consumer:
                 try:
-                    info = await js.consumer_info(STREAM, part.consumer)
+                    info = await js.consumer_info(self.settings.stream, part.consumer)
                 except Exception:  # recreated meanwhile
                     continue
                 part.lag = int(info.num_pending or 0)
@@ -580,14 +630,14 @@ class ClusterWorker:
         old: list[Any] = []
         offset = 0
         while True:
-            page = await js.consumers_info(STREAM, offset=offset)
+            page = await js.consumers_info(self.settings.stream, offset=offset)
             old.extend(c for c in page if c.name.startswith(prefix))
             if len(page) < 256:
                 break
             offset += len(page)
         floor = max((int(c.ack_floor.stream_seq or 0) for c in old if c.ack_floor), default=0)
         for c in old:
-            await js.delete_consumer(STREAM, c.name)
+            await js.delete_consumer(self.settings.stream, c.name)
         part.generation += 1
         name = f"{prefix}{part.rev}-{part.generation}"
         config = api.ConsumerConfig(
@@ -602,11 +652,11 @@ class ClusterWorker:
             max_ack_pending=-1,
             filter_subject=self.settings.partition_subject(part.n),
         )
-        await js.add_consumer(STREAM, config)
+        await js.add_consumer(self.settings.stream, config)
         part.consumer = name
         part.delivered = 0
         log.info("cluster: partition %d: consumer %s from stream seq %d", part.n, name, floor + 1)
-        return await js.pull_subscribe_bind(durable=name, stream=STREAM)
+        return await js.pull_subscribe_bind(durable=name, stream=self.settings.stream)
 
     async def _consume(self, part: _Partition, psub: Any) -> None:
         import nats
@@ -668,7 +718,14 @@ class ClusterWorker:
             own.pending.append(msg)
             return
         own.last_seq = seq
-        ingest_message(service, "jetstream", msg.data, self.tstats, vid or None)
+        ack = ingest_message(service, "jetstream", msg.data, self.tstats, vid or None, self._screen)
+        if ack.outcome == REJECTED:  # a dead letter now: never to be redelivered
+            self.stats.dead_letters += 1
+            try:
+                await msg.term()
+            except Exception as exc:  # redelivered later: refused again
+                log.debug("cluster: term failed: %s", exc)
+            return
         now = self.clock()
         self._latency.append((now, now - md.timestamp.timestamp()))
         if not own.pending:
@@ -960,13 +1017,15 @@ def _store_answers(store: Any) -> bool:
     return True
 
 
-async def prepare_group(url: str, settings: ClusterSettings) -> None:
+async def prepare_group(url: str, settings: ClusterSettings, auth: BrokerAuth = NO_AUTH) -> None:
     """Create the group's stream and buckets when missing (what a worker's start does),
     e.g. to take telemetry into the stream before any worker runs."""
-    worker = ClusterWorker(url, settings)
+    worker = ClusterWorker(url, settings, auth=auth)
     import nats
 
-    worker._nc = await nats.connect(worker.url, connect_timeout=2.0)
+    worker._nc = await nats.connect(
+        worker._url, connect_timeout=2.0, **worker.auth.nats_options(worker._url)
+    )
     try:
         worker._js = worker._nc.jetstream(timeout=5.0)
         await worker._ensure()
