@@ -90,14 +90,77 @@ def _conf_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
 
 
-def bus_permissions(vehicle_id: str, prefix: str = PREFIX) -> dict[str, list[str]]:
-    """What a bus may do on NATS: publish its own subjects, read its own replies."""
+def bus_permissions(
+    vehicle_id: str, prefix: str = PREFIX, partitions: int | None = None
+) -> dict[str, list[str]]:
+    """What a bus may do on NATS: publish its own subjects, read its own replies.
+
+    With ``partitions`` (a worker group's server, whose mapping rewrites a publish on
+    ``<prefix>.telemetry.<id>`` to ``<prefix>.telemetry.<id>.<n>`` before permissions are
+    checked), the telemetry subject is the mapped one: only the bus's own partition ``n``.
+    """
+    telemetry = f"{prefix}.telemetry.{vehicle_id}"
+    if partitions is not None:
+        from busenergy.service.cluster.settings import server_partition
+
+        telemetry += f".{server_partition(partitions, vehicle_id)}"
     return {
         "publish": [
-            f"{prefix}.{kind}.{vehicle_id}" for kind in ("telemetry", "predictions", "trips")
+            telemetry,
+            *(f"{prefix}.{kind}.{vehicle_id}" for kind in ("predictions", "trips")),
         ],
         "subscribe": [f"{DEFAULT_INBOX}.{vehicle_id}.>"],
     }
+
+
+def service_inbox() -> str:
+    """The service's NATS reply-subject prefix under a JetStream config (its own, so that
+    it reads no bus's replies)."""
+    return f"{DEFAULT_INBOX}.{SERVICE_USER}"
+
+
+def worker_permissions(prefix: str = PREFIX, group: str = "g") -> tuple[list[str], list[str]]:
+    """(publish, subscribe) subjects a ``busenergy serve --group`` worker uses, no more.
+
+    The JetStream API of the group's stream and of its four key-value buckets (info,
+    create, consumers, direct and last-message gets), pulls and acks on the stream,
+    ``$KV.<bucket>.>`` of the buckets, its outputs (predictions, trips, alerts, dead
+    letters, the group's profile-update subject) and its own inbox.
+    """
+    from busenergy.service.cluster.settings import ClusterSettings
+
+    s = ClusterSettings(group=group, prefix=prefix)
+    buckets = [s.lease_bucket, s.checkpoint_bucket, s.profile_bucket, s.vehicles_bucket]
+    api = "$JS.API"
+    pub = [
+        f"{prefix}.predictions.*",
+        f"{prefix}.trips.*",
+        f"{prefix}.alerts.*",
+        f"{prefix}.deadletter.>",
+        f"{prefix}.cluster.{group}.profiles",
+        f"{api}.INFO",
+    ]
+    for stream in [s.stream, *(f"KV_{b}" for b in buckets)]:
+        pub += [
+            f"{api}.STREAM.INFO.{stream}",
+            f"{api}.STREAM.CREATE.{stream}",
+            f"{api}.STREAM.MSG.GET.{stream}",
+            f"{api}.DIRECT.GET.{stream}",
+            f"{api}.DIRECT.GET.{stream}.>",
+            f"{api}.CONSUMER.CREATE.{stream}",
+            f"{api}.CONSUMER.CREATE.{stream}.>",
+            f"{api}.CONSUMER.INFO.{stream}.*",
+            f"{api}.CONSUMER.DELETE.{stream}.*",
+        ]
+    pub += [
+        f"{api}.CONSUMER.LIST.{s.stream}",
+        f"{api}.CONSUMER.DURABLE.CREATE.{s.stream}.*",
+        f"{api}.CONSUMER.MSG.NEXT.{s.stream}.*",
+        f"$JS.ACK.{s.stream}.>",
+        *(f"$KV.{b}.>" for b in buckets),
+    ]
+    sub = [f"{prefix}.cluster.{group}.profiles", f"{service_inbox()}.>"]
+    return pub, sub
 
 
 @dataclass(frozen=True)
@@ -125,6 +188,8 @@ def nats_config(
     prefix: str = PREFIX,
     listen: str = "127.0.0.1:4222",
     jetstream: bool = False,
+    group: str = "g",
+    partitions: int = 16,
 ) -> NatsFiles:
     """Write ``out/nats-server.conf`` and one NKey seed file per user, ``out/<user>.nk``.
 
@@ -139,7 +204,15 @@ def nats_config(
     listen : str
         ``HOST:PORT`` the server listens on (``nats-server -a/-p`` override it).
     jetstream : bool
-        Also enable JetStream (``jetstream {}``) and let the service use its API.
+        A server of a ``busenergy serve --group`` worker group: JetStream on, the
+        group's subject mapping (``partitions``), and the service's user narrowed to what
+        a worker of ``group`` uses (:func:`worker_permissions`; its inbox
+        ``_INBOX.busenergy-service``). A bus still publishes only its own subjects (into
+        the stream, which maps them) and reads only its own replies (the stream's acks).
+    group : str
+        The worker group's name (``--group``; with ``jetstream``).
+    partitions : int
+        The group's partitions (``--partitions``; with ``jetstream``) [1].
 
     Returns
     -------
@@ -176,8 +249,10 @@ def nats_config(
     ]
     service_sub = [f"{prefix}.telemetry.*"]
     if jetstream:
-        service_pub += ["$JS.API.>", f"{prefix}.>"]
-        service_sub += [f"{DEFAULT_INBOX}.>"]
+        from busenergy.service.cluster.settings import ClusterSettings, server_mapping
+
+        ClusterSettings(group=group, partitions=partitions, prefix=prefix)  # checks them
+        service_pub, service_sub = worker_permissions(prefix, group)
     user(
         SERVICE_USER,
         f"publish: {{allow: {_conf_list(service_pub)}}}, "
@@ -186,11 +261,10 @@ def nats_config(
     display_sub = [f"{prefix}.predictions.*", f"{prefix}.trips.*", f"{prefix}.alerts.*"]
     user(
         DISPLAY_USER,
-        'publish: {deny: [">"]}, '
-        f"subscribe: {{allow: {_conf_list(display_sub)}}}",
+        f'publish: {{deny: [">"]}}, subscribe: {{allow: {_conf_list(display_sub)}}}',
     )
     for vid in vehicle_ids:
-        perms = bus_permissions(vid, prefix)
+        perms = bus_permissions(vid, prefix, partitions if jetstream else None)
         user(
             vid,
             f"publish: {{allow: {_conf_list(perms['publish'])}}}, "
@@ -207,6 +281,8 @@ def nats_config(
     ]
     if jetstream:
         lines.append(f"jetstream {{store_dir: {json.dumps(str(out / 'jetstream'))}}}")
+        lines.append(f"# worker group {group}: {partitions} partitions (serve --partitions)")
+        lines.append(server_mapping(partitions, prefix).rstrip("\n"))
     lines += ["authorization {", "  users = [", *entries, "  ]", "}", ""]
     config = out / "nats-server.conf"
     config.write_text("\n".join(lines), encoding="utf-8")
@@ -355,4 +431,6 @@ __all__ = [
     "nats_config",
     "new_user_seed",
     "read_vehicle_ids",
+    "service_inbox",
+    "worker_permissions",
 ]

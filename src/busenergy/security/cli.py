@@ -37,8 +37,19 @@ def nats_config_cmd(
         str, typer.Option("--listen", help="HOST:PORT the server listens on.")
     ] = "127.0.0.1:4222",
     jetstream: Annotated[
-        bool, typer.Option("--jetstream/--no-jetstream", help="Enable JetStream for the service.")
+        bool,
+        typer.Option(
+            "--jetstream/--no-jetstream",
+            help="A server of a serve --group worker group: JetStream, the group's mapping, "
+            "the service narrowed to what a worker uses.",
+        ),
     ] = False,
+    group: Annotated[
+        str, typer.Option("--group", help="The worker group's name (with --jetstream).")
+    ] = "g",
+    partitions: Annotated[
+        int, typer.Option("--partitions", help="The group's partitions (with --jetstream).")
+    ] = 16,
 ) -> None:
     """Write a nats-server config with one NKey user per bus, the service's and a display's."""
     from busenergy.console import errors as _errors
@@ -48,7 +59,13 @@ def nats_config_cmd(
         from busenergy.security import nats_config, read_vehicle_ids
 
         files = nats_config(
-            read_vehicle_ids(vehicles), out, subject_prefix, listen, jetstream=jetstream
+            read_vehicle_ids(vehicles),
+            out,
+            subject_prefix,
+            listen,
+            jetstream=jetstream,
+            group=group,
+            partitions=partitions,
         )
     console.print(
         f"wrote {files.config} and {len(files.seeds)} NKey seeds ({out}/<user>.nk); start "

@@ -15,9 +15,15 @@ from busenergy.service.cluster.checkpoint import (
     sequencer_state,
 )
 from busenergy.service.cluster.service import status_from_json, status_to_json
-from busenergy.service.cluster.settings import ClusterSettings, server_mapping, vehicle_key
+from busenergy.service.cluster.settings import (
+    ClusterSettings,
+    server_mapping,
+    server_partition,
+    vehicle_key,
+)
 from busenergy.service.core import VehicleStatus
 from busenergy.service.ingest import OrderSettings, Outcome, Sequencer
+from tests.service.cluster.harness import NATS_SERVER, nats_server
 from tests.service.conftest import batches_of
 
 
@@ -107,3 +113,44 @@ def test_profile_tables_round_trip_exactly(memory_store) -> None:  # type: ignor
     assert profile_digest(back) == profile_digest(lookup)
     with pytest.raises(CheckpointError):
         decode_lookup(encode_lookup(lookup)[:-8])
+
+
+def test_prefix_names_the_stream_buckets_and_mapping() -> None:
+    s = ClusterSettings(group="g1", prefix="depot2")
+    assert ClusterSettings(group="g1").stream == "BUSENERGY_TELEMETRY"
+    assert s.stream == "BUSENERGY_TELEMETRY_depot2"
+    assert s.stream_subjects == "depot2.telemetry.>"
+    assert s.partition_subject(1) == "depot2.telemetry.*.1"
+    assert s.lease_bucket == "depot2-leases-g1"
+    assert '"depot2.telemetry.*"' in server_mapping(4, "depot2")
+    with pytest.raises(InputError, match="subject-prefix"):
+        ClusterSettings(group="g1", prefix="a.b")
+
+
+@pytest.mark.skipif(NATS_SERVER is None, reason="nats-server is not installed")
+def test_server_partition_is_the_servers(tmp_path) -> None:
+    """Where the server's mapping puts vehicles is where server_partition says (a bus's
+    NATS permissions name its partition)."""
+    import asyncio
+
+    import nats
+    from nats.js import api
+
+    vids = [f"veh{k}" for k in range(40)] + ["bus-7", "x_y", "Ünï"]
+    with nats_server(tmp_path, 5, "pt") as server:
+
+        async def go() -> dict[str, int]:
+            nc = await nats.connect(server.url)
+            try:
+                js = nc.jetstream()
+                await js.add_stream(api.StreamConfig(name="PT", subjects=["pt.telemetry.>"]))
+                for vid in vids:
+                    await js.publish(f"pt.telemetry.{vid}", b"x")
+                info = await js.stream_info("PT", subjects_filter=">")
+                subjects = info.state.subjects or {}
+                return {s.split(".")[2]: int(s.split(".")[3]) for s in subjects}
+            finally:
+                await nc.close()
+
+        placed = asyncio.run(go())
+    assert placed == {vid: server_partition(5, vid) for vid in vids}

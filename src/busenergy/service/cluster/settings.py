@@ -170,6 +170,15 @@ class ClusterSettings:
         return f"{self.prefix}-vehicles"
 
 
+def server_partition(partitions: int, vehicle_id: str) -> int:
+    """The partition the NATS server's mapping gives ``vehicle_id``: 32-bit FNV-1a of the
+    id's bytes modulo ``partitions`` (the server's ``partition(N, 1)``) [1]."""
+    h = 0x811C9DC5
+    for byte in vehicle_id.encode():
+        h = ((h ^ byte) * 0x01000193) & 0xFFFFFFFF
+    return h % partitions
+
+
 def server_mapping(partitions: int, prefix: str = "busenergy") -> str:
     """The ``mappings`` block a NATS server of the group needs (its configuration file).
 

@@ -204,9 +204,13 @@ class ClusterWorker:
     ) -> None:
         from dataclasses import replace
 
+        from busenergy.security.accounts import service_inbox
+        from busenergy.uplink.auth import DEFAULT_INBOX
+
         self._url = check_nats_url(url)
         self.url = redact_url(url)  # in logs and /healthz
-        self.auth = auth
+        # its own inbox, the one busenergy security nats-config --jetstream lets it read
+        self.auth = auth if auth.nats_inbox != DEFAULT_INBOX else auth.with_inbox(service_inbox())
         self.guard = guard if guard is not None else IngestGuard()
         # the shared guard's counters and sinks, without its rate limits (see above)
         self._screen = IngestGuard(
@@ -278,7 +282,16 @@ class ClusterWorker:
             log.info("cluster: reconnected to %s", self.url)
 
         async def on_error(exc: Exception) -> None:
-            log.debug("cluster: nats %s: %s", self.url, exc or type(exc).__name__)
+            text = str(exc or type(exc).__name__)
+            if "permissions violation" in text.lower():  # the account lacks a permission
+                log.error(
+                    "cluster: nats %s: %s (the worker's NATS user needs it; see busenergy "
+                    "security nats-config --jetstream)",
+                    self.url,
+                    text,
+                )
+            else:
+                log.debug("cluster: nats %s: %s", self.url, text)
 
         try:
             # bounded: nats-py retries a failed TLS handshake or authorisation without end
