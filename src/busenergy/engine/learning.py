@@ -6,7 +6,8 @@ tables per profile so a trip start costs no database round trip after the first.
 
 :class:`Learner` stores each finished trip (summary + healthy trip profile, one
 transaction) and, after every second stored trip of a route, averages the two into an
-updated profile; it never replaces a good profile with an unhealthy one.
+updated profile; it never replaces a good profile with an unhealthy one. An update lost
+between the two writes (the process killed) is made when a trip of the route is seen again.
 """
 
 from __future__ import annotations
@@ -111,6 +112,9 @@ class Learner:
         self.updates = 0
         self.failed_updates = 0
         self.skipped = 0
+        #: Updates made when a trip was seen again, lost before with the process (or a
+        #: store failure) between storing the trip and storing the update [1].
+        self.redone_updates = 0
 
     def new_trip_id(self, vehicle_id: str, route_id: str, start_time_s: float) -> str:
         """A trip id unique within the store."""
@@ -141,12 +145,32 @@ class Learner:
             # again stores and learns from no trip twice
             flags.add(ALREADY_STORED)
             self.skipped += 1
+            if self.learning and self._redo_missed_update(summary, tp):
+                flags.add("profile_updated")
             return replace(summary, flags=";".join(sorted(flags)))
         if tp is not None:
             if self._post_process(summary.route_id, tp.mass_kg):
                 flags.add("profile_updated")
             summary = replace(summary, flags=";".join(sorted(flags)))
         return summary
+
+    def _redo_missed_update(self, summary: TripSummary, tp: RouteProfile | None) -> bool:
+        """The update a stored trip should have caused, made now if it is missing.
+
+        A process that stored the trip and died before it stored the updated profile
+        (a group worker killed, the store lost in between) leaves ``trips_per_update``
+        trip profiles pending: after every stored trip the post-processing leaves fewer
+        (it consumes them, whether the update is healthy or not). So when a stored trip of
+        the route is seen again (replayed from a checkpoint) and that many are pending,
+        the update was lost with the process and is made now, from the same trips, as it
+        would have been; when it was made, they are consumed and nothing happens.
+        """
+        route_id = summary.route_id
+        if not route_id or len(self.store.pending_trip_profiles(route_id)) < self.trips_per_update:
+            return False
+        mass_kg = tp.mass_kg if tp is not None else summary.mass_kg
+        self.redone_updates += 1
+        return self._post_process(route_id, mass_kg)
 
     def _post_process(self, route_id: str, mass_kg: float) -> bool:
         pending = self.store.pending_trip_profiles(route_id)
