@@ -277,7 +277,8 @@ def nats_config(
         "# its own replies (_INBOX.<its id>.>); seeds beside this file (<user>.nk, keep secret)",
         f"host: {json.dumps(host)}",
         f"port: {int(port)}",
-        "max_payload: 1048576",
+        # a group's checkpoints carry their running trip's recorder (README "Scale-out")
+        f"max_payload: {8 * 1048576 if jetstream else 1048576}",
     ]
     if jetstream:
         lines.append(f"jetstream {{store_dir: {json.dumps(str(out / 'jetstream'))}}}")
