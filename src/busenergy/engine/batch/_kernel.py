@@ -311,9 +311,9 @@ def _hdiff(a: float, b: float) -> float:
 
 @_jit
 def _in_start_box(rt, j, lat, lon):  # type: ignore[no-untyped-def]
-    return (
-        abs(lat - rt[j, R_S_LAT]) < rt[j, R_S_LATR] and abs(lon - rt[j, R_S_LON]) < rt[j, R_S_LONR]
-    )
+    return abs(lat - rt[j, R_S_LAT]) < rt[j, R_S_LATR] and abs(lon - rt[j, R_S_LON]) < rt[
+        j, R_S_LONR
+    ]
 
 
 @_jit
@@ -631,7 +631,10 @@ def _detect(fs, st, pf, rt, same_start, cur, hits):  # type: ignore[no-untyped-d
         return EV_NONE
     if standing:
         hdg = fs[F_MOV_HDG]
-    if fs[F_DIST] - fs[F_START_D] > fs[F_MAX_D] or fs[F_TIME] - fs[F_START_T] > fs[F_MAX_T]:
+    if (
+        fs[F_DIST] - fs[F_START_D] > fs[F_MAX_D]
+        or fs[F_TIME] - fs[F_START_T] > fs[F_MAX_T]
+    ):
         _reset(fs, st)
         st[S_ABANDON_TOO_LONG] = 1
         return ABANDON
@@ -665,10 +668,9 @@ def _detect(fs, st, pf, rt, same_start, cur, hits):  # type: ignore[no-untyped-d
                 elif standing:
                     return RESTART
         return EV_NONE
-    inside = (
-        abs(lat - rt[route, R_E_LAT]) < rt[route, R_E_LATR]
-        and abs(lon - rt[route, R_E_LON]) < rt[route, R_E_LONR]
-    )
+    inside = abs(lat - rt[route, R_E_LAT]) < rt[route, R_E_LATR] and abs(
+        lon - rt[route, R_E_LON]
+    ) < rt[route, R_E_LONR]
     if not inside:
         _reset(fs, st)
         return END_BEFORE

@@ -299,7 +299,9 @@ class NatsTransport:
 
     def on_alert(self, alert: Alert) -> None:
         """Queue a re-scheduling alert (JSON) on ``busenergy.alerts.<vehicle_id>``."""
-        self._outbox.put(nats_subject("alerts", alert.vehicle_id, self.prefix), encode_alert(alert))
+        self._outbox.put(
+            nats_subject("alerts", alert.vehicle_id, self.prefix), encode_alert(alert)
+        )
 
     async def _publish(self, subject: str, payload: bytes, qos: int) -> None:
         nc = self._nc
