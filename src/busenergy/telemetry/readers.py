@@ -518,25 +518,29 @@ def _read_csv(path: Path, label: str, gz: bool) -> _Part:
     return _to_part(label, columns, n_rows, wanted, engine, notes)
 
 
+def c_engine_options(names: list[str], wanted: list[str]) -> dict[str, Any]:
+    """``pandas.read_csv`` options of the C-engine fallback for files pyarrow cannot decode
+    (the whole-file reader and the stream's block reader share them)."""
+    return {
+        "engine": "c",
+        "header": 0,
+        "names": _unique_names(names),
+        "usecols": wanted,
+        "dtype": {c: str for c in wanted if c in TEXT_COLUMNS},
+        "keep_default_na": False,
+        "na_values": {c: sorted(NULL_TOKENS) for c in wanted if c not in TEXT_COLUMNS},
+        "encoding": "utf-8-sig",
+        "encoding_errors": "replace",
+        "on_bad_lines": "skip",
+        "compression": "infer",
+    }
+
+
 def _read_csv_c(
     path: Path, label: str, names: list[str], wanted: list[str], cause: Exception
 ) -> tuple[dict[str, Any], int]:
     try:
-        df = pd.read_csv(
-            path,
-            engine="c",
-            header=0,
-            names=_unique_names(names),
-            usecols=wanted,
-            dtype={c: str for c in wanted if c in TEXT_COLUMNS},
-            keep_default_na=False,
-            na_values={c: sorted(NULL_TOKENS) for c in wanted if c not in TEXT_COLUMNS},
-            encoding="utf-8-sig",
-            encoding_errors="replace",
-            on_bad_lines="skip",
-            compression="infer",
-            low_memory=False,
-        )
+        df = pd.read_csv(path, **c_engine_options(names, wanted), low_memory=False)
     except (ValueError, OSError, EOFError, pd.errors.ParserError) as exc:
         raise TelemetryError(
             f"telemetry file {label} cannot be parsed as CSV ({exc}; pyarrow: {cause}); "

@@ -57,7 +57,6 @@ from busenergy.errors import TelemetryError
 from busenergy.telemetry.columns import DRIVETRAIN, NAMES, OPTIONAL, REQUIRED, TEXT_COLUMNS
 from busenergy.telemetry.leafspy import is_leafspy, read_leafspy
 from busenergy.telemetry.readers import (
-    NULL_TOKENS,
     FileReport,
     ReadReport,
     TelemetryTable,
@@ -68,6 +67,7 @@ from busenergy.telemetry.readers import (
     _suffix,
     _to_float,
     _unique_names,
+    c_engine_options,
 )
 
 #: Rows per unit of the merge (a slice of a row group) [1].
@@ -405,21 +405,7 @@ def _spill_c(
 ) -> None:
     """Parse a CSV file pyarrow cannot decode with the pandas C engine, block by block."""
     try:
-        reader = pd.read_csv(
-            path,
-            engine="c",
-            header=0,
-            names=_unique_names(names),
-            usecols=wanted,
-            dtype={c: str for c in wanted if c in TEXT_COLUMNS},
-            keep_default_na=False,
-            na_values={c: sorted(NULL_TOKENS) for c in wanted if c not in TEXT_COLUMNS},
-            encoding="utf-8-sig",
-            encoding_errors="replace",
-            on_bad_lines="skip",
-            compression="infer",
-            chunksize=UNIT_ROWS,
-        )
+        reader = pd.read_csv(path, **c_engine_options(names, wanted), chunksize=UNIT_ROWS)
         with reader:
             for df in reader:
                 columns: dict[str, Any] = {}
