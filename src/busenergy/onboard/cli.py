@@ -22,6 +22,13 @@ import typer
 from busenergy.console import errors as _errors
 from busenergy.onboard.uplink import OnboardError, Uplink
 from busenergy.uplink.auth import DEFAULT_INBOX, NO_AUTH, BrokerAuth
+from busenergy.uplink.options import (
+    MqttPasswordOption,
+    MqttUserOption,
+    NatsCredsOption,
+    NatsPasswordOption,
+    NatsUserOption,
+)
 
 #: ``--can-interface`` values: a recorded log, or a python-can interface.
 CAN_INTERFACES: tuple[str, ...] = ("log", "socketcan", "virtual")
@@ -315,28 +322,11 @@ def onboard_cmd(
             help="First token of the NATS subjects / MQTT topics (as the service's).",
         ),
     ] = "busenergy",
-    nats_creds: Annotated[
-        Path | None,
-        typer.Option(
-            "--nats-creds",
-            envvar="BUSENERGY_NATS_CREDS",
-            help="NKey seed file (busenergy security nats-config) or JWT .creds file.",
-        ),
-    ] = None,
-    nats_user: Annotated[
-        str | None, typer.Option("--nats-user", envvar="BUSENERGY_NATS_USER", help="NATS user.")
-    ] = None,
-    nats_password: Annotated[
-        str | None,
-        typer.Option("--nats-password", envvar="BUSENERGY_NATS_PASSWORD", help="NATS password."),
-    ] = None,
-    mqtt_user: Annotated[
-        str | None, typer.Option("--mqtt-user", envvar="BUSENERGY_MQTT_USER", help="MQTT user.")
-    ] = None,
-    mqtt_password: Annotated[
-        str | None,
-        typer.Option("--mqtt-password", envvar="BUSENERGY_MQTT_PASSWORD", help="MQTT password."),
-    ] = None,
+    nats_creds: NatsCredsOption = None,
+    nats_user: NatsUserOption = None,
+    nats_password: NatsPasswordOption = None,
+    mqtt_user: MqttUserOption = None,
+    mqtt_password: MqttPasswordOption = None,
     broker_ca: Annotated[
         Path | None,
         typer.Option(

@@ -12,6 +12,14 @@ from typing import Annotated
 
 import typer
 
+from busenergy.uplink.options import (
+    MqttPasswordOption,
+    MqttUserOption,
+    NatsCredsOption,
+    NatsPasswordOption,
+    NatsUserOption,
+)
+
 
 def register(app: typer.Typer) -> None:
     """Add ``serve`` to the ``busenergy`` app."""
@@ -112,28 +120,11 @@ def serve_cmd(
             help="First token of the NATS subjects / MQTT topics (busenergy.telemetry.<id>).",
         ),
     ] = "busenergy",
-    nats_creds: Annotated[
-        Path | None,
-        typer.Option(
-            "--nats-creds",
-            envvar="BUSENERGY_NATS_CREDS",
-            help="NKey seed file (busenergy security nats-config) or JWT .creds file.",
-        ),
-    ] = None,
-    nats_user: Annotated[
-        str | None, typer.Option("--nats-user", envvar="BUSENERGY_NATS_USER", help="NATS user.")
-    ] = None,
-    nats_password: Annotated[
-        str | None,
-        typer.Option("--nats-password", envvar="BUSENERGY_NATS_PASSWORD", help="NATS password."),
-    ] = None,
-    mqtt_user: Annotated[
-        str | None, typer.Option("--mqtt-user", envvar="BUSENERGY_MQTT_USER", help="MQTT user.")
-    ] = None,
-    mqtt_password: Annotated[
-        str | None,
-        typer.Option("--mqtt-password", envvar="BUSENERGY_MQTT_PASSWORD", help="MQTT password."),
-    ] = None,
+    nats_creds: NatsCredsOption = None,
+    nats_user: NatsUserOption = None,
+    nats_password: NatsPasswordOption = None,
+    mqtt_user: MqttUserOption = None,
+    mqtt_password: MqttPasswordOption = None,
     broker_ca: Annotated[
         Path | None,
         typer.Option(
