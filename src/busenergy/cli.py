@@ -150,7 +150,8 @@ def profile_build(
     report: Annotated[
         Path | None,
         typer.Option(
-            help="Folder for the RMSE-vs-trips curve (CSV and PNG); default: beside the store."
+            help="Folder for the RMSE-vs-trips curve (CSV and PNG); default: beside a file"
+            " store; with a database URL the curve is only printed unless this is given."
         ),
     ] = None,
     power_sampling: PowerSamplingOpt = "instant",
@@ -189,27 +190,33 @@ def profile_build(
         skipped = prof.provenance.get("skipped") or []
         if skipped:
             out.print(f"skipped {len(skipped)} unhealthy trips: {skipped}")
-        if report is None:
-            report = Path(store).parent if "://" not in store else Path(".")
+        if report is None and "://" not in store:
+            report = Path(store).parent
         _write_rmse(result, route, report)
 
 
-def _write_rmse(result: Any, route: str, folder: Path) -> None:
-    from busenergy.evaluate.plots import plot_rmse_curve
-
-    folder.mkdir(parents=True, exist_ok=True)
+def _write_rmse(result: Any, route: str, folder: Path | None) -> None:
+    """Print the RMSE curve; save it as CSV and PNG in ``folder`` when one is given."""
     curve = result.rmse
+    rows = list(zip(curve.trip_count.tolist(), curve.rmse_m_s2.tolist(), strict=True))
     table = Table(title=f"RMSE of the running-average RCI vs trip count, route {route}")
     table.add_column("trips", justify="right")
     table.add_column("RMSE [m/s^2]", justify="right")
+    for k, r in rows:
+        table.add_row(str(k), f"{r:.4f}")
+    _print_table(table)
+    if folder is None:
+        out.print("RMSE curve not saved (database store): pass --report DIR to save it")
+        return
+    from busenergy.evaluate.plots import plot_rmse_curve
+
+    folder.mkdir(parents=True, exist_ok=True)
     csv_path = folder / f"rmse_{route}.csv"
     with csv_path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["trip_count", "rmse_m_s2"])
-        for k, r in zip(curve.trip_count.tolist(), curve.rmse_m_s2.tolist(), strict=True):
+        for k, r in rows:
             w.writerow([k, f"{r:.6g}"])
-            table.add_row(str(k), f"{r:.4f}")
-    _print_table(table)
     png = plot_rmse_curve(curve, folder / f"rmse_{route}.png", title=f"route {route}")
     out.print(f"RMSE curve: {csv_path} and {png}")
 

@@ -746,7 +746,9 @@ def pg_store() -> Iterator[str]:
 
 
 @pytest.mark.postgres
-def test_build_and_replay_on_postgresql(logs: Logs, pg_store: str, tmp_path: Path):
+def test_build_and_replay_on_postgresql(
+    logs: Logs, pg_store: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
     for rid in ("T-A", "T-B"):
         result = run(
             "profile",
@@ -763,6 +765,15 @@ def test_build_and_replay_on_postgresql(logs: Logs, pg_store: str, tmp_path: Pat
         )
         assert result.exit_code == 0, result.output
         assert "from 8 trips" in result.stdout
+    # without --report a database store saves no curve (nothing lands in the working folder)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    again = run("profile", "build", "--routes", logs.routes, "--route", "T-A",
+                "--store", pg_store, *logs.train)
+    assert again.exit_code == 0, again.output
+    assert "pass --report DIR to save it" in again.stdout
+    assert list(cwd.iterdir()) == []
     result, pred, trips = replay(logs, pg_store, tmp_path)
     assert len(trips) == 8 and (trips["status"] == "complete").all()
     assert trips["trip"].is_unique
