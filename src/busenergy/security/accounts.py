@@ -122,22 +122,25 @@ def service_inbox() -> str:
 def worker_permissions(prefix: str = PREFIX, group: str = "g") -> tuple[list[str], list[str]]:
     """(publish, subscribe) subjects a ``busenergy serve --group`` worker uses, no more.
 
-    The JetStream API of the group's stream and of its four key-value buckets (info,
+    The JetStream API of the group's stream and of its five key-value buckets (info,
     create, consumers, direct and last-message gets), pulls and acks on the stream,
     ``$KV.<bucket>.>`` of the buckets, its outputs (predictions, trips, alerts, dead
-    letters, the group's profile-update subject) and its own inbox.
+    letters, the group's profile-update and events subjects, both also read), the
+    start-up probes of the mapping (``<prefix>.telemetry._probe-<k>``, published, read
+    back and deleted) and its own inbox.
     """
-    from busenergy.service.cluster.settings import ClusterSettings
+    from busenergy.service.cluster.settings import PROBE_IDS, PROBE_PREFIX, ClusterSettings
 
     s = ClusterSettings(group=group, prefix=prefix)
-    buckets = [s.lease_bucket, s.checkpoint_bucket, s.profile_bucket, s.vehicles_bucket]
+    buckets = s.buckets
     api = "$JS.API"
     pub = [
         f"{prefix}.predictions.*",
         f"{prefix}.trips.*",
         f"{prefix}.alerts.*",
         f"{prefix}.deadletter.>",
-        f"{prefix}.cluster.{group}.profiles",
+        s.profiles_subject,
+        f"{s.events_subject}.>",
         f"{api}.INFO",
     ]
     for stream in [s.stream, *(f"KV_{b}" for b in buckets)]:
@@ -156,10 +159,15 @@ def worker_permissions(prefix: str = PREFIX, group: str = "g") -> tuple[list[str
         f"{api}.CONSUMER.LIST.{s.stream}",
         f"{api}.CONSUMER.DURABLE.CREATE.{s.stream}.*",
         f"{api}.CONSUMER.MSG.NEXT.{s.stream}.*",
+        f"{api}.STREAM.MSG.DELETE.{s.stream}",
         f"$JS.ACK.{s.stream}.>",
         *(f"$KV.{b}.>" for b in buckets),
     ]
-    sub = [f"{prefix}.cluster.{group}.profiles", f"{service_inbox()}.>"]
+    # the start-up check of the server's mapping: probes into the stream (mapped or not)
+    for k in range(PROBE_IDS):
+        probe = s.probe_subject(f"{PROBE_PREFIX}{k}")
+        pub += [probe, f"{probe}.*"]
+    sub = [s.profiles_subject, f"{s.events_subject}.*.*", f"{service_inbox()}.>"]
     return pub, sub
 
 

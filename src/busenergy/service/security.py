@@ -14,6 +14,8 @@
   files at ``/`` and ``/static`` excepted: they hold no data); with a write token, every
   change (``POST``/``PUT``/``PATCH``/``DELETE``, the telemetry WebSocket) needs it. 401
   without a token, 403 with a wrong one, both with a ``detail`` saying what to send.
+  ``GET /api/stream`` also takes the read token as ``?access_token=`` (a browser's
+  EventSource cannot send headers; the display does so).
 """
 
 from __future__ import annotations
@@ -351,6 +353,15 @@ class ApiTokens:
         return self.read is not None or self.write is not None
 
 
+def _query_token(scope: Scope) -> str:
+    """The ``access_token`` query parameter of the request ("" when none)."""
+    from urllib.parse import parse_qs
+
+    query = scope.get("query_string", b"").decode("latin-1")
+    values = parse_qs(query).get("access_token")
+    return values[-1].strip() if values else ""
+
+
 def _same(given: str, token: str | None) -> bool:
     return token is not None and hmac.compare_digest(given.encode(), token.encode())
 
@@ -374,6 +385,10 @@ class TokenGuard:
     tokens : ApiTokens
         The tokens.
     """
+
+    #: Paths that also take the read token as the ``access_token`` query parameter (a
+    #: browser's EventSource cannot send an Authorization header).
+    query_token_paths: Final = frozenset({"/api/stream"})
 
     def __init__(self, app: ASGIApp, tokens: ApiTokens) -> None:
         self.app = app
@@ -414,6 +429,8 @@ class TokenGuard:
                 if scheme.lower() == "bearer":
                     given = token.strip()
                 break
+        if not given and need == "read" and scope.get("path") in self.query_token_paths:
+            given = _query_token(scope)
         if given and self.allowed(need, given):
             await self.app(scope, receive, send)
             return

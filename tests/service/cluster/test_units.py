@@ -154,3 +154,143 @@ def test_server_partition_is_the_servers(tmp_path) -> None:
 
         placed = asyncio.run(go())
     assert placed == {vid: server_partition(5, vid) for vid in vids}
+
+
+def test_probe_ids_tell_every_other_partition_count() -> None:
+    """The start-up probes of the server's mapping see any other count 1..1024: for each,
+    some probe lands in another partition than ``--partitions`` expects."""
+    from busenergy.service.cluster.settings import PROBE_IDS, PROBE_PREFIX, probe_ids
+
+    for n in (1, 2, 4, 16, 1024):
+        ids = probe_ids(n)
+        assert all(int(i.removeprefix(PROBE_PREFIX)) < PROBE_IDS for i in ids)
+        for m in range(1, 1025):
+            if m != n:
+                assert any(server_partition(m, i) != server_partition(n, i) for i in ids), (n, m)
+
+
+def test_mapping_problem_names_what_to_do() -> None:
+    """The probes' stored subjects: as expected (no problem), unmapped, another count."""
+    from busenergy.service.cluster.settings import probe_ids
+    from busenergy.service.cluster.worker import mapping_problem
+
+    def stored(server_n: int | None, ids: list[str]) -> dict[str, str]:
+        if server_n is None:
+            return {i: f"p.telemetry.{i}" for i in ids}
+        return {i: f"p.telemetry.{i}.{server_partition(server_n, i)}" for i in ids}
+
+    ids = probe_ids(4)
+    assert mapping_problem(4, "p", stored(4, ids)) == ""
+    text = mapping_problem(4, "p", stored(None, ids))
+    assert "does not map" in text and "nats-config --jetstream --partitions 4" in text
+    text = mapping_problem(4, "p", stored(8, ids))
+    assert "another number of partitions" in text or "8 partitions" in text
+    assert "--partitions 4" in text and "restart nats-server" in text
+    every = [f"_probe-{k}" for k in range(32)]
+    text = mapping_problem(4, "p", stored(8, every))
+    assert "maps p.telemetry.<vehicle_id> to 8 partitions" in text
+    assert "with --partitions 8" in text
+
+
+def test_shared_profiles_forget_and_age(memory_store) -> None:  # type: ignore[no-untyped-def]
+    """The worker's profile cache reads a route again after forget_all, after
+    remote_invalidate, and when cached longer than max_age_s; not otherwise."""
+    from busenergy.service.cluster.service import SharedProfiles
+
+    loads: list[str] = []
+
+    class Counting:
+        def load_profile(self, route_id: str, kind: str):  # type: ignore[no-untyped-def]
+            loads.append(route_id)
+            return memory_store.load_profile(route_id, kind)
+
+    now = [0.0]
+    cache = SharedProfiles(Counting(), max_age_s=10.0, clock=lambda: now[0])
+    first = cache.active("T-A")
+    assert first is not None
+    n = len(loads)
+    assert cache.active("T-A") is first and len(loads) == n  # cached
+    cache.forget_all()
+    assert cache.active("T-A") is not first and len(loads) > n
+    n = len(loads)
+    cache.remote_invalidate("T-A")
+    cache.active("T-A")
+    assert len(loads) > n
+    n = len(loads)
+    now[0] = 9.0
+    cache.active("T-A")
+    assert len(loads) == n
+    now[0] = 20.0
+    cache.active("T-A")
+    assert len(loads) > n
+
+
+def _covered(subject: str, patterns: list[str]) -> bool:
+    """Whether a NATS subject matches one of ``patterns`` (``*`` a token, ``>`` the rest)."""
+    tokens = subject.split(".")
+    for pattern in patterns:
+        ptoks = pattern.split(".")
+        for k, p in enumerate(ptoks):
+            if p == ">":
+                if len(tokens) > k:
+                    return True
+                break
+            if k >= len(tokens) or (p != "*" and p != tokens[k]):
+                break
+        else:
+            if len(ptoks) == len(tokens):
+                return True
+    return False
+
+
+def test_accounts_cover_the_alerts_and_the_groups_subjects() -> None:
+    """The service (plain and as a group worker) may publish every alert, the display may
+    read them; a worker may publish and read the group's events, probe the mapping,
+    delete a probe and use the dead-letter bucket; nothing else is opened to a bus."""
+    from busenergy.security.accounts import bus_permissions, worker_permissions
+    from busenergy.service.cluster.settings import PROBE_IDS, PROBE_PREFIX
+
+    s = ClusterSettings(group="g2", prefix="dp")
+    pub, sub = worker_permissions("dp", "g2")
+    for subject in (
+        "dp.alerts.bus1",
+        "dp.predictions.bus1",
+        "dp.trips.bus1",
+        "dp.deadletter.malformed",
+        f"{s.events_subject}.w0.alert",
+        f"{s.events_subject}.w0.prediction",
+        s.profiles_subject,
+        f"$JS.API.STREAM.MSG.DELETE.{s.stream}",
+        f"$KV.{s.dead_bucket}.17",
+        f"$JS.API.STREAM.INFO.KV_{s.dead_bucket}",
+        f"dp.telemetry.{PROBE_PREFIX}0",
+        f"dp.telemetry.{PROBE_PREFIX}{PROBE_IDS - 1}.3",
+    ):
+        assert _covered(subject, pub), subject
+    for subject in (f"{s.events_subject}.w1.trip", s.profiles_subject):
+        assert _covered(subject, sub), subject
+    # a worker publishes no bus's telemetry, a probe id past the range is not open
+    assert not _covered("dp.telemetry.bus1.0", pub)
+    assert not _covered(f"dp.telemetry.{PROBE_PREFIX}{PROBE_IDS}.0", pub)
+    bus = bus_permissions("bus1", "dp", 4)
+    assert not _covered(f"{s.events_subject}.w0.prediction", bus["publish"])
+    assert not _covered("dp.alerts.bus1", bus["publish"])
+
+
+def test_nats_config_lets_the_display_read_alerts(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """In the written server configuration (plain and JetStream), the service's user may
+    publish ``<prefix>.alerts.<id>`` and the display's user may read it."""
+    import re
+
+    from busenergy.security import nats_config
+
+    for jetstream in (False, True):
+        files = nats_config(["bus1"], tmp_path / str(jetstream), prefix="dp", jetstream=jetstream)
+        text = files.config.read_text()
+        users = re.findall(r"# (\S+)\n\s*\{nkey: \"[^\"]+\", permissions: \{(.*)\}\}", text)
+        perms = dict(users)
+        for user, action in (("busenergy-service", "publish"), ("busenergy-display", "subscribe")):
+            allow = re.search(action + r": \{allow: \[([^\]]*)\]", perms[user])
+            assert allow is not None, (user, perms[user])
+            patterns = [p.strip().strip('"') for p in allow.group(1).split(",")]
+            assert _covered("dp.alerts.bus1", patterns), (jetstream, user, patterns)

@@ -12,11 +12,12 @@ are in the shared PostgreSQL store already.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
 from busenergy.engine import VehicleEngine
-from busenergy.engine.learning import RouteProfiles
+from busenergy.engine.learning import ActiveProfile, RouteProfiles
 from busenergy.records import Prediction, Sample, TripSummary
 from busenergy.service.core import FleetService, VehicleStatus, _Vehicle
 from busenergy.service.ingest import Sequencer
@@ -57,21 +58,51 @@ def status_from_json(obj: dict[str, Any], now: float, stale_after_s: float) -> V
 class SharedProfiles(RouteProfiles):
     """The per-route profile cache of a group worker: a profile update made here is told
     to the other workers (``on_update``), and theirs invalidate the cache here
-    (:meth:`remote_invalidate`), so a trip starting anywhere after an update uses it."""
+    (:meth:`remote_invalidate`), so a trip starting anywhere after an update uses it.
 
-    def __init__(self, store: Any, use_updated: bool = True) -> None:
+    When such a message may have been lost, the worker forgets the whole cache
+    (:meth:`forget_all`); a profile cached longer than ``max_age_s`` is read again.
+    """
+
+    def __init__(
+        self,
+        store: Any,
+        use_updated: bool = True,
+        max_age_s: float = math.inf,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         super().__init__(store, use_updated)
         self.on_update: Callable[[str], None] | None = None
+        self.max_age_s = max_age_s
+        self.clock = clock
+        self._loaded_at: dict[str, float] = {}
+
+    def active(self, route_id: str) -> ActiveProfile | None:
+        """The route's profile for the next trip (read again when cached too long)."""
+        now = self.clock()
+        at = self._loaded_at.get(route_id)
+        if at is None or now - at > self.max_age_s:
+            RouteProfiles.invalidate(self, route_id)
+            self._loaded_at[route_id] = now
+        return super().active(route_id)
+
+    def forget_all(self) -> None:
+        """Forget every cached profile (an update message may have been missed)."""
+        for route_id in list(self._loaded_at):
+            RouteProfiles.invalidate(self, route_id)
+        self._loaded_at.clear()
 
     def invalidate(self, route_id: str) -> None:
         """Forget the route's cached profile (it was updated here) and tell the group."""
-        super().invalidate(route_id)
+        RouteProfiles.invalidate(self, route_id)
+        self._loaded_at.pop(route_id, None)
         if self.on_update is not None:
             self.on_update(route_id)
 
     def remote_invalidate(self, route_id: str) -> None:
         """Another worker updated the route's profile."""
-        super().invalidate(route_id)
+        RouteProfiles.invalidate(self, route_id)
+        self._loaded_at.pop(route_id, None)
 
 
 class ClusterService(FleetService):

@@ -17,6 +17,14 @@ bucket ``P-leases-G``    ``p.<n>``: the worker owning partition n; ``w.<worker>`
 bucket ``P-ckpt-G``      ``<vehicle key>``: the vehicle's checkpoint (file storage)
 bucket ``P-profiles-G``  ``<digest>``: lookup tables of a profile a checkpointed trip uses
 bucket ``P-vehicles``    ``<vehicle key>``: the vehicle's latest state (memory storage)
+bucket ``P-dead-G``      ``<stream seq>``: a message of the stream sent to the dead letters
+                         already (entries expire after ``max_age_s``)
+events subject           ``P.cluster.G.events.<worker>.<kind>``: the worker's predictions,
+                         trip events (``PredictionBatch``) and alerts (JSON), fanned in by
+                         every worker of the group into its ``/api/stream``
+profiles subject         ``P.cluster.G.profiles``: ``<worker> <route_id>``, a profile update
+probe subjects           ``P.telemetry._probe-<k>``: the start-up check of the server's
+                         mapping (:func:`probe_ids`); published, read back and deleted
 =======================  ==================================================================
 """
 
@@ -82,6 +90,10 @@ class ClusterSettings:
         First token of the subjects and of the bucket names (``--subject-prefix``): groups
         under different prefixes share a NATS server without seeing each other's streams,
         buckets or subjects.
+    profile_max_age_s : float
+        A route's profile is read from the store again when cached longer than this, even
+        without an update message (bounds the staleness when the updating worker died
+        between storing the update and telling the group) [s].
     """
 
     group: str
@@ -97,6 +109,7 @@ class ClusterSettings:
     fetch_batch: int = 256
     state_period_s: float = 1.0
     prefix: str = "busenergy"
+    profile_max_age_s: float = 300.0
 
     def __post_init__(self) -> None:
         if not _NAME.match(self.group):
@@ -123,6 +136,8 @@ class ClusterSettings:
             raise InputError("duplicate_window_s must be > 0 s and max_age_s >= it")
         if self.fetch_batch < 1 or not self.state_period_s > 0.0:
             raise InputError("fetch_batch must be >= 1 and state_period_s > 0 s")
+        if not self.profile_max_age_s > 0.0:
+            raise InputError(f"profile_max_age_s must be > 0 s, got {self.profile_max_age_s}")
         if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", self.prefix):
             raise InputError(
                 f"--subject-prefix {self.prefix!r}: use 1-32 letters, digits, '-' or '_' "
@@ -169,6 +184,37 @@ class ClusterSettings:
         """KV bucket of the vehicles' latest states (shared by every group)."""
         return f"{self.prefix}-vehicles"
 
+    @property
+    def dead_bucket(self) -> str:
+        """KV bucket of the stream sequences sent to the dead letters already."""
+        return f"{self.prefix}-dead-{self.group}"
+
+    @property
+    def buckets(self) -> list[str]:
+        """Every KV bucket a worker of the group uses."""
+        return [
+            self.lease_bucket,
+            self.checkpoint_bucket,
+            self.profile_bucket,
+            self.vehicles_bucket,
+            self.dead_bucket,
+        ]
+
+    @property
+    def events_subject(self) -> str:
+        """First tokens of the subjects the workers fan their stream events in on
+        (``<events_subject>.<worker>.<kind>``)."""
+        return f"{self.prefix}.cluster.{self.group}.events"
+
+    @property
+    def profiles_subject(self) -> str:
+        """Subject of the group's profile-update messages."""
+        return f"{self.prefix}.cluster.{self.group}.profiles"
+
+    def probe_subject(self, probe_id: str) -> str:
+        """Subject a start-up probe of the server's mapping is published on."""
+        return f"{self.prefix}.telemetry.{probe_id}"
+
 
 def server_partition(partitions: int, vehicle_id: str) -> int:
     """The partition the NATS server's mapping gives ``vehicle_id``: 32-bit FNV-1a of the
@@ -192,3 +238,33 @@ def server_mapping(partitions: int, prefix: str = "busenergy") -> str:
         f'"{prefix}.telemetry.{{{{wildcard(1)}}}}.{{{{partition({partitions},1)}}}}"\n'
         "}\n"
     )
+
+
+#: First characters of the vehicle ids of the mapping probes (never a bus: a vehicle id
+#: starting with ``_probe-`` is skipped by the workers).
+PROBE_PREFIX = "_probe-"
+
+#: Probe ids are ``_probe-0`` .. ``_probe-31`` (enough for every count 1..1024; the
+#: workers' NATS accounts allow these).
+PROBE_IDS = 32
+
+
+def probe_ids(partitions: int, most: int = 1024) -> list[str]:
+    """Vehicle ids whose server partitions tell ``partitions`` from every other count
+    ``1..most``: for each other count ``m``, some id has ``partition(m) != partition(N)``
+    (a server mapping with another count is seen on at least one of them)."""
+    ids: list[str] = []
+    left = set(range(1, most + 1)) - {partitions}
+    k = 0
+    while left:
+        vid = f"{PROBE_PREFIX}{k}"
+        h = server_partition(1 << 32, vid)  # the full 32-bit hash
+        k += 1
+        told = {m for m in left if h % m != h % partitions}
+        if not told:
+            continue
+        if k > PROBE_IDS:
+            raise ValueError(f"no {PROBE_IDS} probe ids tell {partitions} partitions apart")
+        ids.append(vid)
+        left -= told
+    return ids

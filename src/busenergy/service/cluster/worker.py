@@ -27,6 +27,20 @@ How the group shares the fleet (names in :mod:`busenergy.service.cluster.setting
   (vehicle, departure) key stores none twice, and a trip seen again updates no profile).
 - **drain.** On SIGTERM the worker stops pulling, checkpoints every vehicle, acks, and
   deletes its leases and heartbeat: the others take over at their next renewal.
+- **the fleet's events.** Each worker publishes its predictions, trip events and alerts
+  also on ``<prefix>.cluster.<group>.events.<worker>.<kind>`` and puts the other workers'
+  ones into its own event hub: every worker's ``/api/stream`` shows the whole fleet.
+- **profile updates.** An update made by one worker is told to the others on
+  ``<prefix>.cluster.<group>.profiles`` (core NATS). A worker that may have missed such a
+  message (its connection broke, or the subscription was dropped as slow) forgets every
+  cached profile before it takes in its next message, and a cached profile older than
+  ``profile_max_age_s`` is read again: a trip starting after an update uses it.
+- **mapping check.** At start the worker publishes probes (:func:`probe_ids`) into the
+  stream, reads back the partition the server gave each, and deletes them: a server
+  mapping to another number of partitions than ``--partitions`` (or none) stops the start.
+- **dead letters once.** A message the ingest guard refuses is put in the dead-letter
+  bucket by its stream sequence before its dead letter is sent: when it is delivered
+  again (to a new owner after a takeover, say), it is terminated without a second letter.
 """
 
 from __future__ import annotations
@@ -54,7 +68,14 @@ from busenergy.service.cluster.checkpoint import (
     sequencer_state,
 )
 from busenergy.service.cluster.service import ClusterService, status_to_json
-from busenergy.service.cluster.settings import ClusterSettings, vehicle_key
+from busenergy.service.cluster.settings import (
+    PROBE_IDS,
+    PROBE_PREFIX,
+    ClusterSettings,
+    probe_ids,
+    server_partition,
+    vehicle_key,
+)
 from busenergy.service.security import IngestGuard, attach_guard
 from busenergy.service.transports._common import (
     Outbox,
@@ -74,8 +95,10 @@ if TYPE_CHECKING:
     from nats.js.client import JetStreamContext
     from nats.js.kv import KeyValue
 
+    from busenergy.planning.alerts import Alert
     from busenergy.records import Prediction, TripSummary
     from busenergy.service.core import FleetService
+    from busenergy.service.security import DeadLetter
 
 log = logging.getLogger("busenergy.service.cluster")
 
@@ -123,6 +146,16 @@ class WorkerStats:
         Messages of the stream refused by the ingest guard (malformed, too large, a batch
         of another vehicle than its subject's, implausible): sent to the dead letters and
         terminated (``AckTerm``, never redelivered) [1].
+    dead_letters_again : int
+        Refused messages delivered again (e.g. to this worker after a takeover) whose dead
+        letter was sent already: terminated without a second letter [1].
+    remote_events : int
+        Stream events (predictions, trip events, alerts) of the other workers put into
+        this worker's event hub [1].
+    bad_events : int
+        Messages on the group's events subject that could not be read [1].
+    profile_resets : int
+        Times the whole profile cache was forgotten (a reconnect, a dropped message) [1].
     """
 
     messages: int = 0
@@ -138,6 +171,10 @@ class WorkerStats:
     lost: int = 0
     restarts: int = 0
     dead_letters: int = 0
+    dead_letters_again: int = 0
+    remote_events: int = 0
+    bad_events: int = 0
+    profile_resets: int = 0
 
 
 class _Owned:
@@ -217,7 +254,10 @@ class ClusterWorker:
             replace(self.guard.limits, rate_samples_s=0.0, rate_batches_s=0.0)
         )
         self._screen.counts = self.guard.counts
-        self._screen.sinks = self.guard.sinks
+        # the letters of the message being handled: sent once the dead-letter bucket says
+        # they were not sent before (_handle)
+        self._letters: list[DeadLetter] = []
+        self._screen.sinks = [self._letters.append]
         self.settings = settings
         self.worker_id = settings.worker_id or f"{socket.gethostname()[:20]}-{os.getpid()}"
         self.worker_id = "".join(c if c.isalnum() or c in "-_" else "-" for c in self.worker_id)
@@ -237,6 +277,9 @@ class ClusterWorker:
         self._profiles: KeyValue | None = None
         self._lookups: dict[str, Any] = {}  # digest -> ProfileLookup, uploaded or fetched
         self._states: KeyValue | None = None
+        self._dead: KeyValue | None = None
+        self._reset_at = 0  # connection breaks seen when the profile cache was last reset
+        self._breaks = 0  # connection breaks and dropped subscriptions so far
         self._tasks: list[asyncio.Task[None]] = []
         self._published: dict[str, float] = {}
         self._rewatch = asyncio.Event()
@@ -272,18 +315,23 @@ class ClusterWorker:
         service.cluster_health = self.health
 
         async def on_disconnect() -> None:
+            self._breaks += 1  # profile messages may be lost from now on
             if not self._stopping:
                 self.tstats.disconnects += 1
                 log.warning("cluster: disconnected from %s; reconnecting", self.url)
 
         async def on_reconnect() -> None:
+            self._breaks += 1
             self.tstats.reconnects += 1
             self._rewatch.set()
             log.info("cluster: reconnected to %s", self.url)
 
         async def on_error(exc: Exception) -> None:
             text = str(exc or type(exc).__name__)
-            if "permissions violation" in text.lower():  # the account lacks a permission
+            if isinstance(exc, nats.errors.SlowConsumerError):
+                self._breaks += 1  # a dropped message may have been a profile update
+                log.warning("cluster: nats %s: %s", self.url, text)
+            elif "permissions violation" in text.lower():  # the account lacks a permission
                 log.error(
                     "cluster: nats %s: %s (the worker's NATS user needs it; see busenergy "
                     "security nats-config --jetstream)",
@@ -318,7 +366,15 @@ class ClusterWorker:
         self._nc.options["max_reconnect_attempts"] = -1
         self._js = self._nc.jetstream(timeout=5.0)
         await self._ensure()
+        try:
+            await self._check_partitions()
+        except BaseException:
+            self._stopping = True
+            await self._nc.close()
+            self._nc = None
+            raise
         await self._share_profile_updates(service)
+        await self._share_events(service)
         self._outbox.start(self._publish_output)
         attach_guard(service, self.guard)
         self.guard.sinks.append(self._sink)
@@ -348,8 +404,9 @@ class ClusterWorker:
         (core NATS on ``<prefix>.cluster.<group>.profiles``)."""
         nc = self._nc
         assert nc is not None
-        subject = f"{self.settings.prefix}.cluster.{self.settings.group}.profiles"
+        subject = self.settings.profiles_subject
         me = self.worker_id.encode()
+        service.profiles.max_age_s = self.settings.profile_max_age_s
 
         async def on_msg(msg: Msg) -> None:
             worker, _, route = msg.data.partition(b" ")
@@ -367,6 +424,104 @@ class ClusterWorker:
                 task.add_done_callback(pending.discard)
 
         service.profiles.on_update = tell
+
+    async def _share_events(self, service: ClusterService) -> None:
+        """The other workers' stream events into this worker's hub (``/api/stream`` of
+        any worker shows the whole fleet)."""
+        from busenergy.wire import WireError, decode_prediction_batch
+
+        nc = self._nc
+        assert nc is not None
+        hub = service.hub
+        me = self.worker_id
+
+        async def on_msg(msg: Msg) -> None:
+            tokens = msg.subject.split(".")
+            if len(tokens) < 2 or tokens[-2] == me:
+                return
+            kind = tokens[-1]
+            try:
+                if kind == "alert":
+                    hub.publish("alert", _alert_from_json(msg.data))
+                    self.stats.remote_events += 1
+                    return
+                preds, trips = decode_prediction_batch(msg.data)
+            except (WireError, ValueError, KeyError, TypeError) as exc:
+                self.stats.bad_events += 1
+                log.warning("cluster: unreadable event on %s: %s", msg.subject, exc)
+                return
+            hub.publish_many("prediction", preds)
+            hub.publish_many("trip", trips)
+            self.stats.remote_events += len(preds) + len(trips)
+
+        await nc.subscribe(f"{self.settings.events_subject}.*.*", cb=on_msg)
+
+    async def _check_partitions(self) -> None:
+        """Refuse to start when the NATS server maps the telemetry to another number of
+        partitions than ``--partitions``, or does not map it.
+
+        Publishes :func:`probe_ids` into the stream, reads each one's stored subject back
+        (its partition token) and deletes it. When the probes cannot be published (an
+        account of an older ``busenergy security nats-config``), says so and goes on.
+
+        Raises
+        ------
+        InputError
+            On a mismatch, saying what to change.
+        """
+        from busenergy.errors import InputError
+
+        s = self.settings
+        seen = await self._probe(probe_ids(s.partitions))
+        if seen is None:
+            return
+        problem = mapping_problem(s.partitions, s.prefix, seen)
+        if problem and "does not map" not in problem:  # every probe, to name the count
+            seen = await self._probe([f"{PROBE_PREFIX}{k}" for k in range(PROBE_IDS)]) or seen
+            problem = mapping_problem(s.partitions, s.prefix, seen)
+        if problem:
+            raise InputError(problem)
+        log.info("cluster: the server maps %s to %d partitions", s.stream_subjects, s.partitions)
+
+    async def _probe(self, ids: list[str]) -> dict[str, str] | None:
+        """Probe id -> the subject the stream stored its probe under (None: not possible)."""
+        js = self._js
+        assert js is not None
+        s = self.settings
+        seen: dict[str, str] = {}
+        stamp = f"{self.worker_id}/{time.time_ns()}"
+        for vid in ids:
+            try:
+                ack = await js.publish(
+                    s.probe_subject(vid),
+                    b"",
+                    timeout=2.0,
+                    headers={"Nats-Msg-Id": f"{vid}/{stamp}"},
+                )
+            except Exception as exc:  # a permission missing, most likely
+                self._unchecked(exc)
+                return None
+            try:
+                stored = await js.get_msg(s.stream, ack.seq)
+            except Exception as exc:
+                self._unchecked(exc)
+                return None
+            finally:
+                with contextlib.suppress(Exception):
+                    await js.delete_msg(s.stream, ack.seq)
+            seen[vid] = str(stored.subject or "")
+        return seen
+
+    def _unchecked(self, exc: BaseException) -> None:
+        s = self.settings
+        log.warning(
+            "cluster: the server's partition mapping could not be checked (%s); make sure "
+            "it has %d partitions (the account busenergy security nats-config --jetstream "
+            "--partitions %d writes allows the check)",
+            exc or type(exc).__name__,
+            s.partitions,
+            s.partitions,
+        )
 
     async def _ensure(self) -> None:
         from nats.js import api
@@ -408,6 +563,7 @@ class ClusterWorker:
         self._ckpts = await bucket(s.checkpoint_bucket, None)
         self._profiles = await bucket(s.profile_bucket, None)
         self._states = await bucket(s.vehicles_bucket, 86400.0)
+        self._dead = await bucket(s.dead_bucket, s.max_age_s)
 
     async def stop(self) -> None:
         """Drain: stop pulling, checkpoint and ack every vehicle, release leases, close."""
@@ -455,12 +611,24 @@ class ClusterWorker:
         """Queue a PredictionBatch on ``<prefix>.predictions.<vehicle_id>`` (as the NATS
         transport does; a replay after a takeover publishes its predictions again)."""
         subject = f"{self.settings.prefix}.predictions.{vehicle_id}"
-        self._outbox.put(subject, encode_predictions(predictions))
+        payload = encode_predictions(predictions)
+        self._outbox.put(subject, payload)
+        self._outbox.put(f"{self.settings.events_subject}.{self.worker_id}.prediction", payload)
 
     def on_trip(self, summary: TripSummary) -> None:
         """Queue the trip event on ``<prefix>.trips.<vehicle_id>``."""
         subject = f"{self.settings.prefix}.trips.{summary.vehicle_id}"
-        self._outbox.put(subject, encode_trip(summary))
+        payload = encode_trip(summary)
+        self._outbox.put(subject, payload)
+        self._outbox.put(f"{self.settings.events_subject}.{self.worker_id}.trip", payload)
+
+    def on_alert(self, alert: Alert) -> None:
+        """Queue a re-scheduling alert (JSON) on ``<prefix>.alerts.<vehicle_id>``."""
+        from busenergy.service.transports._common import encode_alert
+
+        payload = encode_alert(alert)
+        self._outbox.put(f"{self.settings.prefix}.alerts.{alert.vehicle_id}", payload)
+        self._outbox.put(f"{self.settings.events_subject}.{self.worker_id}.alert", payload)
 
     async def _publish_output(self, subject: str, payload: bytes, qos: int) -> None:
         import nats
@@ -720,6 +888,16 @@ class ClusterWorker:
             self.stats.redeliveries += 1
         tokens = msg.subject.split(".")
         vid = tokens[-2] if len(tokens) >= 4 else ""
+        if vid.startswith(PROBE_PREFIX) and not msg.data:  # a start-up check (deleted)
+            with contextlib.suppress(Exception):
+                await msg.ack()
+            return
+        if self._breaks != self._reset_at:  # profile updates may have been missed
+            self._reset_at = self._breaks
+            service.profiles.forget_all()
+            self.stats.profile_resets += 1
+        if not self.connected:  # one taken in while (re)connecting: forget again after it
+            self._breaks += 1
         own = part.vehicles.get(vid)
         if own is None:
             own = await self._adopt(part, vid)
@@ -731,9 +909,16 @@ class ClusterWorker:
             own.pending.append(msg)
             return
         own.last_seq = seq
+        self._letters.clear()
         ack = ingest_message(service, "jetstream", msg.data, self.tstats, vid or None, self._screen)
         if ack.outcome == REJECTED:  # a dead letter now: never to be redelivered
-            self.stats.dead_letters += 1
+            letters = list(self._letters)
+            self._letters.clear()
+            if await self._first_refusal(seq):
+                self.stats.dead_letters += 1
+                self._send_letters(letters)
+            else:
+                self.stats.dead_letters_again += 1
             try:
                 await msg.term()
             except Exception as exc:  # redelivered later: refused again
@@ -746,6 +931,29 @@ class ClusterWorker:
         own.pending.append(msg)
         if len(own.pending) >= self.settings.checkpoint_every:
             await self._checkpoint(own)
+
+    async def _first_refusal(self, seq: int) -> bool:
+        """Whether stream message ``seq`` is refused for the first time (its sequence put
+        in the dead-letter bucket now; True also when the bucket does not answer)."""
+        from nats.js.errors import KeyWrongLastSequenceError
+
+        kv = self._dead
+        assert kv is not None
+        try:
+            await kv.create(str(seq), self.worker_id.encode())
+        except KeyWrongLastSequenceError:
+            return False
+        except Exception as exc:  # NATS away: rather twice than never
+            log.warning("cluster: dead-letter bucket: %s; sending the letter", exc)
+        return True
+
+    def _send_letters(self, letters: list[DeadLetter]) -> None:
+        for letter in letters:
+            for sink in list(self.guard.sinks):
+                try:
+                    sink(letter)
+                except Exception:  # a sink failing must not stop the ingest
+                    log.exception("dead-letter sink failed")
 
     async def _adopt(self, part: _Partition, vid: str) -> _Owned:
         from nats.js.errors import KeyDeletedError, KeyNotFoundError
@@ -1045,3 +1253,55 @@ async def prepare_group(url: str, settings: ClusterSettings, auth: BrokerAuth = 
     finally:
         await worker._nc.close()
         worker._nc = None
+
+
+def mapping_problem(partitions: int, prefix: str, seen: dict[str, str]) -> str:
+    """What is wrong with the server's mapping, from the stored subjects of the probes
+    (``seen``: probe id -> subject; ``""``: nothing wrong).
+
+    A probe stored without a partition token: no mapping. One in another partition than
+    ``server_partition(partitions, id)``: another count, named when the probes tell it.
+    """
+    base = f"{prefix}.telemetry."
+    wrong: dict[str, int] = {}
+    for vid, subject in seen.items():
+        rest = subject[len(base) + len(vid) :] if subject.startswith(base + vid) else ""
+        if not rest.startswith(".") or not rest[1:].isdigit():
+            return (
+                f"the NATS server does not map {base}<vehicle_id> to partitions (probe "
+                f"{base}{vid} was stored as {subject!r}): add the mapping of "
+                f"busenergy serve --group to its configuration (the README, Scale-out; "
+                f"busenergy security nats-config --jetstream --partitions {partitions} "
+                "writes it) and restart nats-server"
+            )
+        n = int(rest[1:])
+        if n != server_partition(partitions, vid):
+            wrong[vid] = n
+    if not wrong:
+        return ""
+    counts = [
+        m
+        for m in range(1, 1025)
+        if all(server_partition(m, vid) == int(seen[vid].rsplit(".", 1)[1]) for vid in seen)
+    ]
+    told = f"{counts[0]} partitions" if len(counts) == 1 else "another number of partitions"
+    return (
+        f"the NATS server maps {base}<vehicle_id> to {told}, but this worker has "
+        f"--partitions {partitions}: start every worker of the group with --partitions "
+        f"{counts[0] if len(counts) == 1 else 'N'} (N of the server's mappings block), or "
+        f"change the server's mapping to partition({partitions},1) and restart nats-server "
+        "(the README, Scale-out)"
+    )
+
+
+def _alert_from_json(data: bytes) -> Alert:
+    """An alert from its JSON on the alerts subjects (null as NaN)."""
+    from busenergy.planning.alerts import Alert
+
+    obj = json.loads(data)
+    fields = Alert.__dataclass_fields__
+    kw = {k: obj[k] for k in fields}
+    for k, f in fields.items():
+        if f.type in ("float", float) and kw[k] is None:
+            kw[k] = math.nan
+    return Alert(**kw)

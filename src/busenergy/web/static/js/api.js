@@ -1,7 +1,31 @@
 // The service's HTTP API and its SSE stream (CONTRACT.md "Live service").
 
+// The API's read token, when it needs one: given once as `?token=...` in the page's
+// address, kept in sessionStorage (this tab only, gone when it closes) and taken out of
+// the address bar (so it is not bookmarked or shared). Sent as `Authorization: Bearer`
+// on every request, and to /api/stream as `access_token` (EventSource sends no headers).
+const TOKEN_KEY = "busenergy.token";
+function takeToken() {
+  let token = null;
+  try {
+    const url = new URL(window.location.href);
+    const given = url.searchParams.get("token");
+    if (given) {
+      sessionStorage.setItem(TOKEN_KEY, given);
+      url.searchParams.delete("token");
+      window.history.replaceState(window.history.state, "", url.pathname + url.search + url.hash);
+    }
+    token = sessionStorage.getItem(TOKEN_KEY);
+  } catch { /* no storage: no token */ }
+  return token;
+}
+const apiToken = takeToken();
+export function token() { return apiToken; }
+
 export async function getJSON(path, { signal } = {}) {
-  const res = await fetch(path, { signal, headers: { Accept: "application/json" } });
+  const headers = { Accept: "application/json" };
+  if (apiToken) headers.Authorization = `Bearer ${apiToken}`;
+  const res = await fetch(path, { signal, headers });
   if (!res.ok) {
     let detail = `${res.status} ${res.statusText}`;
     try { detail = (await res.json()).detail || detail; } catch { /* not JSON */ }
@@ -48,6 +72,7 @@ export class LiveStream {
     const q = new URLSearchParams();
     for (const [k, v] of Object.entries(this.params)) if (v !== undefined && v !== null) q.set(k, v);
     if (this.lastId !== null) q.set("last_event_id", this.lastId);
+    if (apiToken) q.set("access_token", apiToken);
     return `/api/stream?${q}`;
   }
 
