@@ -29,6 +29,7 @@ import pytest
 
 from busenergy.records import TelemetryBatch
 from busenergy.routes import RouteSet
+from busenergy.service.cluster.settings import server_partition
 from busenergy.store import open_store
 from tests.service.cluster.harness import (
     NATS_SERVER,
@@ -348,8 +349,16 @@ def test_duplicated_reordered_redelivered(
 ):
     """Every 7th batch twice (once the stream drops, once under another id it cannot
     recognise), neighbours swapped, and a worker paused past the ack wait so JetStream
-    redelivers."""
+    redelivers.
+
+    The pause is deterministic: it starts right after the worker took in a batch that came
+    before its predecessor (held in its reorder buffer: no checkpoint, so nothing of the
+    vehicle is acked), and lasts past the ack wait; resumed, the worker still cannot
+    checkpoint, so its next pull gets the redeliveries. The reorder wait is longer than
+    the pause (the held batch waits for its predecessor, as in the baseline).
+    """
     base, routes_file = baseline
+    early: dict[str, list[int]] = {}  # positions of batches published before their predecessor
 
     def reorder(vid: str, bs: list[TelemetryBatch]) -> list[TelemetryBatch]:
         out = list(bs)
@@ -357,17 +366,37 @@ def test_duplicated_reordered_redelivered(
             out[k], out[k + 1] = out[k + 1], out[k]
         for k in range(3, len(out), 7):
             out.insert(k, out[k])  # the same message id: the stream's deduplication
+        top = out[0].seq
+        early[vid] = []
+        for p, b in enumerate(out[1:], 1):
+            if b.seq > top + 1:
+                early[vid].append(p)
+            top = max(top, b.seq)
         return out
 
     def extra(vid: str, bs: list[TelemetryBatch]) -> dict[int, str]:
         return {k: f"again-{vid}-{k}" for k in range(2, len(bs), 13)}
 
+    def buffered(w: Worker) -> int:
+        return int(w.health()["batches"]["buffered"])
+
     def fault(ctx: Ctx, i: int, n: int) -> None:
-        if ctx.vehicle == "bus2" and i == n // 2:
-            w = ctx.owner_of_active()
+        if ctx.vehicle != "bus2":
+            return
+        target = next(p for p in early["bus2"] if p >= n // 2)
+        if i == target - 1:
+            n2 = server_partition(PARTITIONS, "bus2")
+            w = next(x for x in ctx.workers if n2 in x.health()["cluster"]["partitions"])
+            ctx.notes["owner"] = w
+            ctx.notes["buffered"] = buffered(w)
+        elif i == target:
+            w = ctx.notes["owner"]
+            wait_for("the early batch held", lambda: buffered(w) > ctx.notes["buffered"])
+            assert w.health()["cluster"]["unacked"] > 0
             w.signal(signal.SIGSTOP)
-            time.sleep(3.5)  # past the ack wait (3 s), within the lease (20 s)
+            time.sleep(4.5)  # past the ack wait (3 s), within the lease (20 s)
             w.signal(signal.SIGCONT)
+            wait_for("the redelivery", lambda: w.health()["cluster"]["redeliveries"] > 0)
 
     run = run_group(
         tmp_path,
@@ -377,7 +406,7 @@ def test_duplicated_reordered_redelivered(
         history_day,
         days,
         fault,
-        worker_args=("--lease", "20", "--ack-wait", "3"),
+        worker_args=("--lease", "20", "--ack-wait", "3", "--reorder-wait", "30"),
         batches=reorder,
         extra_ids=extra,
     )
