@@ -133,6 +133,8 @@ def test_worker_with_its_own_nkey_and_a_bus_posing_as_another(
     log = worker.text()
     assert "Permissions Violation" not in log, log[-3000:]
     assert "permissions violation" not in log.lower()
+    # the start-up check of the mapping ran under the narrowed account
+    assert f"the server maps {prefix}.telemetry.> to {PARTITIONS} partitions" in log
     assert len(trips) == 2 and all(t.vehicle_id == "bus1" for t in trips)
     assert all(t.status == "complete" for t in trips)
     assert health["status"] == "ok"
