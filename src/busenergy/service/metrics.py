@@ -130,6 +130,10 @@ class _ClusterCollector(Collector):
             "releases",
             "lost",
             "restarts",
+            "dead_letters_again",
+            "remote_events",
+            "bad_events",
+            "profile_resets",
         ):
             yield CounterMetricFamily(
                 f"busenergy_cluster_{name}",

@@ -294,3 +294,31 @@ def test_nats_config_lets_the_display_read_alerts(tmp_path) -> None:  # type: ig
             assert allow is not None, (user, perms[user])
             patterns = [p.strip().strip('"') for p in allow.group(1).split(",")]
             assert _covered("dp.alerts.bus1", patterns), (jetstream, user, patterns)
+
+
+def test_alert_events_round_trip() -> None:
+    """An alert as a worker publishes it on the events subject reads back equal (NaN as
+    null and back)."""
+    from busenergy.planning.alerts import Alert
+    from busenergy.service.cluster.worker import _alert_from_json
+    from busenergy.service.transports._common import encode_alert
+
+    alert = Alert(
+        vehicle_id="bus1",
+        route_id="T-A",
+        block_id="b1",
+        state="raised",
+        time=1.7e9,
+        trip_id="t3",
+        soc_now_pct=41.5,
+        predicted_soc_pct=12.25,
+        predicted_low_pct=math.nan,
+        reserve_pct=15.0,
+        arrival_s=1.7e9 + 3600.0,
+        message="bus1 ends t3 below its reserve",
+    )
+    back = _alert_from_json(encode_alert(alert))
+    assert math.isnan(back.predicted_low_pct)
+    assert back == Alert(**{**alert.__dict__, "predicted_low_pct": back.predicted_low_pct})
+    with pytest.raises(KeyError):
+        _alert_from_json(b'{"vehicle_id": "bus1"}')

@@ -563,7 +563,17 @@ class ClusterWorker:
         self._ckpts = await bucket(s.checkpoint_bucket, None)
         self._profiles = await bucket(s.profile_bucket, None)
         self._states = await bucket(s.vehicles_bucket, 86400.0)
-        self._dead = await bucket(s.dead_bucket, s.max_age_s)
+        try:
+            self._dead = await bucket(s.dead_bucket, s.max_age_s)
+        except Exception as exc:  # an account of an older nats-config: letters may repeat
+            log.error(
+                "cluster: no dead-letter bucket %s (%s): a refused message delivered again "
+                "gets a second dead letter; write the accounts again (busenergy security "
+                "nats-config --jetstream)",
+                s.dead_bucket,
+                exc or type(exc).__name__,
+            )
+            self._dead = None
 
     async def stop(self) -> None:
         """Drain: stop pulling, checkpoint and ack every vehicle, release leases, close."""
@@ -938,7 +948,8 @@ class ClusterWorker:
         from nats.js.errors import KeyWrongLastSequenceError
 
         kv = self._dead
-        assert kv is not None
+        if kv is None:
+            return True
         try:
             await kv.create(str(seq), self.worker_id.encode())
         except KeyWrongLastSequenceError:
