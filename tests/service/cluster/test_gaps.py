@@ -163,22 +163,43 @@ async def _stream(url: str, query: str, want: set[tuple[str, str]], timeout_s: f
 
 
 def test_every_workers_stream_shows_the_whole_fleet(tmp_path, pg_base_url, routes, history_day):
-    """w0 owns one bus and w1 the other: each worker's /api/stream has the predictions and
-    trip events of both."""
+    """w0 owns one bus and w1 the other: each worker's /api/stream, open while they run,
+    has the predictions and trip events of both. A worker takes in the others' events
+    only while it has a stream client."""
+    import threading
+
+    want = {(kind, vid) for kind in ("prediction", "trip") for vid in (BUS0, BUS1)}
     with group(tmp_path, pg_base_url, routes, history_day, ("--lease", "4")) as g:
+        assert not any(w.health()["cluster"]["fan_in"] for w in g.workers)  # no client yet
+        seen: dict[str, set[tuple[str, str]]] = {}
+
+        def read(w: Worker) -> None:
+            seen[w.name] = asyncio.run(_stream(w.url, "interval=30", want, 150.0))
+
+        readers = [threading.Thread(target=read, args=(w,), daemon=True) for w in g.workers]
+        for t in readers:
+            t.start()
+        wait_for(
+            "both workers taking in the group's events",
+            lambda: all(w.health()["cluster"]["fan_in"] for w in g.workers),
+            timeout_s=20,
+        )
         for k, vid in enumerate((BUS0, BUS1)):
             asyncio.run(publish(g.nats.url, batches_of(day(vid, k), boot_id=f"boot-{vid}")))
         for vid in (BUS0, BUS1):
             wait_for(f"{vid}'s trips", lambda vid=vid: len(g.stored(vid)) >= 2, timeout_s=90)
         owners = {w.name: w.health()["cluster"]["vehicles"] for w in g.workers}
-        want = {(kind, vid) for kind in ("prediction", "trip") for vid in (BUS0, BUS1)}
-        seen = {
-            w.name: asyncio.run(_stream(w.url, "interval=30", want, 20.0)) for w in g.workers
-        }
+        for t in readers:
+            t.join(60)
         health = [w.health()["cluster"] for w in g.workers]
+        wait_for(  # the clients gone, the subscriptions too
+            "the events unsubscribed",
+            lambda: not any(w.health()["cluster"]["fan_in"] for w in g.workers),
+            timeout_s=20,
+        )
     assert owners == {"w0": 1, "w1": 1}  # each worker runs one bus itself
-    for name, pairs in seen.items():
-        assert want <= pairs, (name, sorted(pairs))
+    for name in ("w0", "w1"):
+        assert want <= seen[name], (name, sorted(seen[name]))
     assert all(h["remote_events"] > 0 and h["bad_events"] == 0 for h in health)
 
 

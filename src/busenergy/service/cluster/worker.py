@@ -28,8 +28,9 @@ How the group shares the fleet (names in :mod:`busenergy.service.cluster.setting
 - **drain.** On SIGTERM the worker stops pulling, checkpoints every vehicle, acks, and
   deletes its leases and heartbeat: the others take over at their next renewal.
 - **the fleet's events.** Each worker publishes its predictions, trip events and alerts
-  also on ``<prefix>.cluster.<group>.events.<worker>.<kind>`` and puts the other workers'
-  ones into its own event hub: every worker's ``/api/stream`` shows the whole fleet.
+  also on ``<prefix>.cluster.<group>.events.<worker>.<kind>`` and, while its event hub
+  has subscribers (``/api/stream`` clients), puts the other workers' ones into it: every
+  worker's ``/api/stream`` shows the whole fleet.
 - **profile updates.** An update made by one worker is told to the others on
   ``<prefix>.cluster.<group>.profiles`` (core NATS). A worker that may have missed such a
   message (its connection broke, or the subscription was dropped as slow) forgets every
@@ -278,6 +279,8 @@ class ClusterWorker:
         self._lookups: dict[str, Any] = {}  # digest -> ProfileLookup, uploaded or fetched
         self._states: KeyValue | None = None
         self._dead: KeyValue | None = None
+        self._events_sub: Any = None  # the group's events, while the hub has subscribers
+        self._on_event: Callable[[Msg], Any] | None = None
         self._reset_at = 0  # connection breaks seen when the profile cache was last reset
         self._breaks = 0  # connection breaks and dropped subscriptions so far
         self._tasks: list[asyncio.Task[None]] = []
@@ -386,6 +389,7 @@ class ClusterWorker:
             asyncio.create_task(self._lease_loop(), name="leases"),
             asyncio.create_task(self._state_loop(), name="states"),
             asyncio.create_task(self._watch_loop(), name="watch"),
+            asyncio.create_task(self._fan_in_loop(), name="fan-in"),
         ]
         log.info(
             "cluster: worker %s of group %s on %s: %d partitions, lease %.1f s, checkpoint "
@@ -427,7 +431,9 @@ class ClusterWorker:
 
     async def _share_events(self, service: ClusterService) -> None:
         """The other workers' stream events into this worker's hub (``/api/stream`` of
-        any worker shows the whole fleet)."""
+        any worker shows the whole fleet), while the hub has subscribers: taking in the
+        whole fleet's events costs about 1.5 times encoding them (benchmarks/bench_fanin.py),
+        paid only by the workers that serve a stream."""
         from busenergy.wire import WireError, decode_prediction_batch
 
         nc = self._nc
@@ -454,7 +460,33 @@ class ClusterWorker:
             hub.publish_many("trip", trips)
             self.stats.remote_events += len(preds) + len(trips)
 
-        await nc.subscribe(f"{self.settings.events_subject}.*.*", cb=on_msg)
+        self._on_event = on_msg
+        await self._tune_fan_in()
+
+    async def _tune_fan_in(self) -> None:
+        """Subscribe to the group's events while the hub has subscribers, else not."""
+        service, nc = self.service, self._nc
+        if service is None or nc is None or self._on_event is None:
+            return
+        want = bool(service.hub.subscriptions)
+        if want and self._events_sub is None:
+            self._events_sub = await nc.subscribe(
+                f"{self.settings.events_subject}.*.*", cb=self._on_event
+            )
+        elif not want and self._events_sub is not None:
+            sub, self._events_sub = self._events_sub, None
+            with contextlib.suppress(Exception):
+                await sub.unsubscribe()
+
+    async def _fan_in_loop(self) -> None:
+        while True:
+            await asyncio.sleep(0.25)
+            try:
+                await self._tune_fan_in()
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # NATS away: the next round
+                log.debug("cluster: events subscription: %s", exc)
 
     async def _check_partitions(self) -> None:
         """Refuse to start when the NATS server maps the telemetry to another number of
@@ -1199,6 +1231,7 @@ class ClusterWorker:
             "vehicles": sum(len(p.vehicles) for p in self.parts.values()),
             "lag": sum(p.lag for p in self.parts.values()),
             "unacked": self.unacked(),
+            "fan_in": self._events_sub is not None,
             "checkpoint_age_s": self.checkpoint_age_s(),
             "latency_ms": self.latency_ms(),
             "degraded": bool(reasons),
