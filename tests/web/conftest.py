@@ -177,19 +177,22 @@ class Publishers:
     started: float
 
 
+def start_publisher(live: Live, path: Path, log_path: Path) -> subprocess.Popen[bytes]:
+    """``busenergy publish`` of one file to the live service, stopped with it."""
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            _publish_cmd(live.url, [path]), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
+        )
+    live.publishers.append(proc)
+    return proc
+
+
 @pytest.fixture(scope="session")
 def publishers(live: Live, tmp_path_factory: pytest.TempPathFactory) -> Publishers:
     logs = tmp_path_factory.mktemp("publish")
-    procs = []
-    for name, path in (("fleet", live.fleet.fleet_csv), ("bus3", live.fleet.bus3_csv)):
-        with (logs / f"{name}.log").open("wb") as log:
-            procs.append(
-                subprocess.Popen(
-                    _publish_cmd(live.url, [path]), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
-                )
-            )
-    live.publishers.extend(procs)
-    return Publishers(procs[0], procs[1], time.monotonic())
+    fleet = start_publisher(live, live.fleet.fleet_csv, logs / "fleet.log")
+    bus3 = start_publisher(live, live.fleet.bus3_csv, logs / "bus3.log")
+    return Publishers(fleet, bus3, time.monotonic())
 
 
 @pytest.fixture(scope="session")

@@ -18,7 +18,7 @@ import httpx
 import pytest
 from numpy.testing import assert_allclose
 
-from tests.web.conftest import VIEWPORTS, Live, Publishers, save_screenshot
+from tests.web.conftest import VIEWPORTS, Live, Publishers, save_screenshot, start_publisher
 
 AXE = Path(__file__).with_name("vendor") / "axe-core" / "axe.min.js"
 pytestmark = pytest.mark.slow
@@ -387,7 +387,7 @@ def test_no_serious_accessibility_violation(
 
 
 def test_page_recovers_after_the_stream_drops(
-    page: Any, live: Live, publishers: Publishers
+    page: Any, live: Live, publishers: Publishers, tmp_path: Path
 ) -> None:
     """Restart the service: the banner shows, the stream resumes with Last-Event-ID."""
     requests: list[Any] = []
@@ -405,6 +405,10 @@ def test_page_recovers_after_the_stream_drops(
     live.start()
     page.wait_for_selector("#banner", state="hidden", timeout=30_000)
     assert page.get_attribute("#conn", "data-state") == "live"
+    if publishers.fleet.poll() is not None and publishers.bus3.poll() is not None:
+        # on a slow machine the fleet's files were sent before this test: a bus starting
+        # again (a new boot) gives the restarted service something to stream
+        start_publisher(live, live.fleet.bus3_csv, tmp_path / "bus3-again.log")
     # the publishers resend what the restart missed; events flow again, no reload
     page.wait_for_function(f"+document.body.dataset.events > {before}", timeout=30_000)
     # EventSource resends the last id itself (header); after it gave up, the page reopens
