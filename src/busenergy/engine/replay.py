@@ -20,7 +20,13 @@ import pandas as pd
 from busenergy.engine.fleet import STEP_COLUMNS, Fleet, iter_samples
 from busenergy.engine.settings import EngineSettings
 from busenergy.errors import InputError, ProfileError
-from busenergy.profiles import BaseProfileResult, TripRecord, build_base_profile
+from busenergy.profiles import (
+    BaseProfileResult,
+    TripFacts,
+    TripRecord,
+    TripSpill,
+    build_base_profile_streaming,
+)
 from busenergy.records import (
     PREDICTION_COLUMNS,
     TRIPS_COLUMNS,
@@ -251,20 +257,43 @@ def cut_trips(
     """Complete trips of ``route_id`` in the table (or stream), cut by the route's geofences.
 
     Runs the same cleaner and detector as the engine, without estimation or storage.
+    Holds every trip in memory: :func:`build_profile` uses :func:`each_trip` instead.
+    """
+    records: list[TripRecord] = []
+    fleet = each_trip(table, routes, route_id, records.append, settings, progress)
+    return records, fleet
+
+
+def each_trip(
+    table: Telemetry,
+    routes: RouteSet,
+    route_id: str,
+    keep: Callable[[TripRecord], object],
+    settings: EngineSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    seen: set[str] | None = None,
+) -> Fleet:
+    """Hand each complete trip of ``route_id`` to ``keep`` as it ends (one pass, streamed).
+
+    The trip summaries are drained chunk by chunk (the route ids of every trip go into
+    ``seen`` when given), so memory holds the trips in progress, not the run's.
     """
     routes.get(route_id)  # raises UnknownRouteError naming the known routes
     # offline: keep every sample, so the grid step is the mean sample spacing (SYSTEM.md 5.2)
     settings = settings or EngineSettings(learning=False, record_step_m=0.0, record_every_s=0.0)
     settings = replace(settings, learning=False, record_step_m=0.0, record_every_s=0.0)
-    records: list[TripRecord] = []
 
-    def keep(record: TripRecord, summary: TripSummary) -> None:
+    def on_record(record: TripRecord, summary: TripSummary) -> None:
         if summary.route_id == route_id and summary.status == "complete":
-            records.append(record)
+            keep(record)
 
-    fleet = Fleet(routes, None, settings, table.has_drivetrain, on_record=keep)
-    feed_stream(table, fleet, progress=progress)
-    return records, fleet
+    def ended(trips: list[TripSummary]) -> None:
+        if seen is not None:
+            seen.update(s.route_id for s in trips)
+
+    fleet = Fleet(routes, None, settings, table.has_drivetrain, on_record=on_record)
+    feed_stream(table, fleet, progress=progress, on_trips=ended)
+    return fleet
 
 
 def build_profile(
@@ -284,32 +313,43 @@ def build_profile(
     the trips are cut without learning and with every sample kept. ``progress`` is called
     as progress(done_samples, total_samples) while they are cut.
     Raises :class:`ProfileError` when the data holds no usable trip of the route.
+
+    Memory is bounded by the fleet and the grid, not by the data (issue 7 point 7): the
+    trips are cut in one streamed pass and written to a temporary file as they end
+    (:class:`~busenergy.profiles.spill.TripSpill`), keeping a few numbers per trip; the
+    length outliers, the grid step and the length follow from those numbers; the trips
+    are then read back one at a time into running sums
+    (:func:`~busenergy.profiles.build_base_profile_streaming`). The result's
+    ``trip_profiles`` is empty.
     """
     route = routes.get(route_id)
-    records, fleet = cut_trips(table, routes, route_id, settings, progress)
-    if not records:
-        seen = sorted({s.route_id for s in fleet.drain_trips()})
-        raise ProfileError(
-            f"no complete trip of route {route_id!r} found in the telemetry"
-            + (f" (trips found of: {', '.join(seen)})" if seen else "")
-            + "; check the routes file's geofences and that the files hold that route"
+    seen: set[str] = set()
+    with TripSpill() as spill:
+        each_trip(table, routes, route_id, spill.add, settings, progress, seen)
+        facts = spill.facts
+        if not facts:
+            raise ProfileError(
+                f"no complete trip of route {route_id!r} found in the telemetry"
+                + (f" (trips found of: {', '.join(sorted(seen))})" if seen else "")
+                + "; check the routes file's geofences and that the files hold that route"
+            )
+        facts, outliers = _drop_length_outliers(facts)
+        prov = {
+            "source": "busenergy profile build",
+            "trips": [f.trip_id for f in facts],
+            "length_outliers": outliers,
+            "vehicles": sorted({f.vehicle_id for f in facts}),
+        }
+        if provenance:
+            prov.update(provenance)
+        result = build_base_profile_streaming(
+            facts,
+            spill.records({f.key for f in facts}),
+            route_id=route_id,
+            unladen_mass_kg=route.unladen_mass_kg,
+            grid_step_m=grid_step_m,
+            provenance=prov,
         )
-    records, outliers = _drop_length_outliers(records)
-    prov = {
-        "source": "busenergy profile build",
-        "trips": [r.trip_id for r in records],
-        "length_outliers": outliers,
-        "vehicles": sorted({r.vehicle_id for r in records}),
-    }
-    if provenance:
-        prov.update(provenance)
-    result = build_base_profile(
-        records,
-        route_id=route_id,
-        unladen_mass_kg=route.unladen_mass_kg,
-        grid_step_m=grid_step_m,
-        provenance=prov,
-    )
     if store is not None:
         store.save_profile(result.profile)
     return result
@@ -320,8 +360,8 @@ def build_profile(
 LENGTH_OUTLIER_FRACTION = 0.15
 
 
-def _drop_length_outliers(records: list[TripRecord]) -> tuple[list[TripRecord], list[str]]:
-    """Split records into those near the median length and the ids of the others."""
+def _drop_length_outliers(records: list[TripFacts]) -> tuple[list[TripFacts], list[str]]:
+    """Split trips (their facts) into those near the median length and the ids of the others."""
     if len(records) < 3:
         return records, []
     lengths = np.array([r.length_m for r in records])

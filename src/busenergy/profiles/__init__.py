@@ -7,9 +7,11 @@ from busenergy.profiles.build import (
     UPDATED_GRID_STEP_M,
     BaseProfileResult,
     RmseCurve,
+    TripFacts,
     TripRecord,
     average_profiles,
     build_base_profile,
+    build_base_profile_streaming,
     default_grid_step_m,
     distance_grid,
     rmse_curve,
@@ -24,6 +26,7 @@ from busenergy.profiles.resample import (
     resample_cumulative,
     unique_x,
 )
+from busenergy.profiles.spill import TripSpill
 
 __all__ = [
     "DEFAULT_STEP_BOUNDS_M",
@@ -34,9 +37,12 @@ __all__ = [
     "ProfileLookup",
     "RmseCurve",
     "RouteProfile",
+    "TripFacts",
     "TripRecord",
+    "TripSpill",
     "average_profiles",
     "build_base_profile",
+    "build_base_profile_streaming",
     "default_grid_step_m",
     "distance_grid",
     "first_reach",

@@ -7,6 +7,9 @@ Pure functions on arrays and immutable records:
 - :func:`average_profiles`: several profiles onto one grid, averaged, energy-conserving.
 - :func:`rmse_curve`: how many trips are enough (SYSTEM.md 5.5).
 - :func:`build_base_profile`: the offline base profile from historical trips.
+- :func:`build_base_profile_streaming`: the same from :class:`TripFacts` (a few numbers
+  per trip, first pass) and the trips handed over one at a time (second pass): running
+  sums on the common grid, memory bounded by the grid, not by the trips.
 - :func:`updated_profile`: the online "updated" profile from the last trips (1 m grid).
 
 Grid conventions are those of :mod:`busenergy.profiles.profile`: ``rci_m_s2[i]`` applies
@@ -209,6 +212,55 @@ class TripRecord:
         if self.measured_kwh == 0.0:
             problems.append("measured trip energy (battery_energy_j[-1]) is zero")
         return problems
+
+
+@dataclass(frozen=True)
+class TripFacts:
+    """What a profile build needs to know of a trip before it averages: a few numbers.
+
+    The first pass of a streaming build (:func:`build_base_profile_streaming`) keeps one of
+    these per trip instead of the trip's samples; they decide which trips are used, the
+    grid step and the profile length.
+
+    Attributes
+    ----------
+    route_id, vehicle_id, trip_id : str
+        Route, bus and trip identifiers.
+    length_m : float
+        Distance travelled [m].
+    n_samples : int
+        Number of samples [1].
+    mass_kg : float
+        Mass of the record [kg].
+    problems : tuple of str
+        :meth:`TripRecord.health` of the record; empty when healthy.
+    """
+
+    route_id: str
+    vehicle_id: str
+    trip_id: str
+    length_m: float
+    n_samples: int
+    mass_kg: float
+    problems: tuple[str, ...] = ()
+
+    @classmethod
+    def of(cls, record: TripRecord) -> TripFacts:
+        """The facts of a record."""
+        return cls(
+            route_id=record.route_id,
+            vehicle_id=record.vehicle_id,
+            trip_id=record.trip_id,
+            length_m=record.length_m,
+            n_samples=record.n_samples,
+            mass_kg=record.mass_kg,
+            problems=tuple(record.health()),
+        )
+
+    @property
+    def key(self) -> tuple[str, str]:
+        """(vehicle_id, trip_id): how the second pass recognises the trip."""
+        return (self.vehicle_id, self.trip_id)
 
 
 def distance_grid(length_m: float, grid_step_m: float) -> tuple[FloatArray, float]:
@@ -572,7 +624,9 @@ class BaseProfileResult:
     profile : RouteProfile
         The averaged reference profile.
     trip_profiles : tuple of RouteProfile
-        The healthy trips' own profiles, each on its own length, in input order.
+        The healthy trips' own profiles, each on its own length, in input order; empty
+        from a streaming build (:func:`build_base_profile_streaming` without
+        ``keep_trip_profiles``), which holds one trip at a time.
     rmse : RmseCurve
         Running-average RMSE against the first healthy trip [m/s^2].
     grid_step_m : float
@@ -598,13 +652,13 @@ class BaseProfileResult:
         return list(self.profile.provenance.get("skipped", []))
 
 
-def default_grid_step_m(records: Sequence[TripRecord]) -> float:
+def default_grid_step_m(records: Sequence[TripRecord] | Sequence[TripFacts]) -> float:
     """Mean sample spacing of the trips, clipped to [1, 20] m (SYSTEM.md 5.2).
 
     Parameters
     ----------
-    records : sequence of TripRecord
-        Healthy trips (each with >= 2 samples).
+    records : sequence of TripRecord or TripFacts
+        Healthy trips (each with >= 2 samples), or their facts.
 
     Returns
     -------
@@ -655,28 +709,94 @@ def build_base_profile(
     ProfileError
         If there are no records, none is healthy (the message lists each trip and why),
         or the averaged profile is unhealthy.
+
+    Notes
+    -----
+    The trips are in memory here; :func:`build_base_profile_streaming` gives the same
+    result (to the last bit) from their facts and a second pass that hands them over one
+    at a time.
+    """
+    return build_base_profile_streaming(
+        [TripFacts.of(r) for r in records],
+        records,
+        route_id,
+        unladen_mass_kg,
+        grid_step_m=grid_step_m,
+        kind=kind,
+        provenance=provenance,
+        keep_trip_profiles=True,
+    )
+
+
+def build_base_profile_streaming(
+    facts: Sequence[TripFacts],
+    records: Iterable[TripRecord],
+    route_id: str,
+    unladen_mass_kg: float,
+    grid_step_m: float | None = None,
+    kind: str = "base",
+    provenance: dict[str, Any] | None = None,
+    keep_trip_profiles: bool = False,
+) -> BaseProfileResult:
+    """The base profile in two passes, holding one trip at a time (issue 7 point 7).
+
+    The first pass gave ``facts`` (:meth:`TripFacts.of` of every trip): they decide which
+    trips are used (route, health), the grid step (mean sample spacing) and the length
+    (mean trip length), hence the common grid. ``records`` (the second pass) then hands
+    the trips over in the same order; each healthy one is put on its own grid
+    (:func:`trip_profile`), resampled onto the common grid and added to running sums of
+    RCI, time and aux power, and to the running RCI of the RMSE curve, then dropped. The
+    profile is :func:`average_profiles` of the trip profiles and the curve
+    :func:`rmse_curve` of them, computed in the same order with the same operations (so
+    equal to the last bit), in memory of a few grid-sized arrays plus a few numbers per
+    trip (ids, lengths, the curve itself).
+
+    Parameters
+    ----------
+    facts : sequence of TripFacts
+        Every trip of the input, in the order ``records`` yields them.
+    records : iterable of TripRecord
+        The trips again, in the order of ``facts``; records whose (vehicle, trip) is not
+        a healthy trip of ``facts`` are passed over (e.g. a length outlier dropped
+        between the passes).
+    route_id, unladen_mass_kg, grid_step_m, kind, provenance :
+        As :func:`build_base_profile` [kg, m].
+    keep_trip_profiles : bool
+        Keep every trip's own profile in the result's ``trip_profiles`` (memory grows
+        with the trips); False leaves it empty.
+
+    Returns
+    -------
+    BaseProfileResult
+        As :func:`build_base_profile` [m].
+
+    Raises
+    ------
+    ProfileError
+        As :func:`build_base_profile`; also when the second pass does not give the
+        healthy trips of the first, in order (the input changed in between: build again).
     """
     mass = _check_positive("unladen_mass_kg", unladen_mass_kg)
-    if not records:
+    if not facts:
         raise ProfileError(
             f"no trip records for route {route_id!r}: record some trips on the route first"
         )
-    healthy: list[TripRecord] = []
+    healthy: list[TripFacts] = []
     skipped: list[dict[str, Any]] = []
-    for r in records:
-        reasons = [] if r.route_id == route_id else [f"belongs to route {r.route_id!r}"]
-        reasons += r.health()
+    for f in facts:
+        reasons = [] if f.route_id == route_id else [f"belongs to route {f.route_id!r}"]
+        reasons += list(f.problems)
         if reasons:
-            skipped.append({"trip_id": r.trip_id, "vehicle_id": r.vehicle_id, "reasons": reasons})
+            skipped.append({"trip_id": f.trip_id, "vehicle_id": f.vehicle_id, "reasons": reasons})
         else:
-            healthy.append(r)
+            healthy.append(f)
     if not healthy:
         details = "; ".join(
             f"trip {s['trip_id']!r} of vehicle {s['vehicle_id']!r}: {', '.join(s['reasons'])}"
             for s in skipped
         )
         raise ProfileError(
-            f"cannot build a profile for route {route_id!r}: none of the {len(records)} "
+            f"cannot build a profile for route {route_id!r}: none of the {len(facts)} "
             f"trips is usable ({details})"
         )
     wanted = (
@@ -684,13 +804,48 @@ def build_base_profile(
         if grid_step_m is None
         else _check_positive("grid_step_m", grid_step_m)
     )
-    length = float(np.mean([r.length_m for r in healthy]))
-    trips = tuple(trip_profile(r, wanted) for r in healthy)
+    length = float(np.mean([f.length_m for f in healthy]))
+    # the profile's grid: average_profiles(trips, length_m=length, grid_step_m=wanted)
+    grid, step = distance_grid(length, wanted)
+    # the RMSE curve's grid: rmse_curve(trips), i.e. the mean length (the same: a trip
+    # profile ends at its trip's length exactly) and the finest trip-profile step
+    finest = min(_first_step(distance_grid(f.length_m, wanted)[0]) for f in healthy)
+    rmse_grid, rmse_step = distance_grid(length, finest)
+    rmse_mass = healthy[0].mass_kg  # the baseline's: the first healthy trip
+    sums = _RunningProfile(grid, step, length, mass, rmse_grid, rmse_step, rmse_mass)
+    expected = {f.key for f in healthy}
+    kept: list[RouteProfile] = []
+    for record in records:
+        key = (record.vehicle_id, record.trip_id)
+        if key not in expected:
+            continue
+        want = healthy[sums.count] if sums.count < len(healthy) else None
+        if want is None or want.key != key:
+            raise ProfileError(
+                f"the second pass over the trips of route {route_id!r} gave {record.label} "
+                + (
+                    f"where the first pass had trip {want.trip_id!r} of vehicle "
+                    f"{want.vehicle_id!r}"
+                    if want is not None
+                    else "after all healthy trips of the first pass"
+                )
+                + ": the input changed between the passes; build the profile again"
+            )
+        tp = trip_profile(record, wanted)
+        sums.add(tp)
+        if keep_trip_profiles:
+            kept.append(tp)
+    if sums.count != len(healthy):
+        missing = healthy[sums.count]
+        raise ProfileError(
+            f"the second pass over the trips of route {route_id!r} ended after "
+            f"{sums.count} of the first pass's {len(healthy)} healthy trips (next expected: "
+            f"trip {missing.trip_id!r} of vehicle {missing.vehicle_id!r}): the input changed "
+            "between the passes; build the profile again"
+        )
     prov: dict[str, Any] = {"skipped": skipped, "unladen_mass_kg": mass}
     prov.update(provenance or {})
-    profile = average_profiles(
-        trips, route_id, kind, mass, length_m=length, grid_step_m=wanted, provenance=prov
-    )
+    profile = sums.profile(route_id, kind, prov)
     problems = profile.health()
     if problems:
         raise ProfileError(
@@ -699,11 +854,105 @@ def build_base_profile(
         )
     return BaseProfileResult(
         profile=profile,
-        trip_profiles=trips,
-        rmse=rmse_curve(trips),
+        trip_profiles=tuple(kept),
+        rmse=sums.rmse(),
         grid_step_m=profile.grid_step_m,
         length_m=length,
     )
+
+
+def _first_step(grid: FloatArray) -> float:
+    """``RouteProfile.grid_step_m`` of a profile on ``grid`` [m]."""
+    return float(grid[1] - grid[0])
+
+
+class _RunningProfile:
+    """Running sums of trip profiles on a common grid, and the running RMSE curve.
+
+    :meth:`add` does to one trip profile what :func:`average_profiles` (weights 1) and
+    :func:`rmse_curve` (baseline: the first profile added) do to each of theirs, in the
+    same order, so :meth:`profile` and :meth:`rmse` equal theirs. Holds 5 arrays of the
+    grid's size and a few numbers per trip.
+    """
+
+    def __init__(
+        self,
+        grid: FloatArray,
+        step: float,
+        length: float,
+        mass_kg: float,
+        rmse_grid: FloatArray,
+        rmse_step: float,
+        rmse_mass_kg: float,
+    ) -> None:
+        self.grid, self.step, self.length, self.mass_kg = grid, step, length, mass_kg
+        self.rmse_grid, self.rmse_step, self.rmse_mass_kg = rmse_grid, rmse_step, rmse_mass_kg
+        self.rci_sum = np.zeros_like(grid)
+        self.t_sum = np.zeros_like(grid)
+        self.aux_sum = np.zeros_like(grid)
+        self.count = 0
+        self.trip_count = 0
+        self.measured_kwh: list[float] = []
+        self.trip_ids: dict[str, None] = {}  # ordered sets
+        self.vehicle_ids: dict[str, None] = {}
+        self.averaged: list[dict[str, Any]] = []
+        self._rmse_sum = np.zeros(rmse_grid.size - 1)
+        self._baseline: FloatArray | None = None
+        self._rmse: list[float] = []
+
+    def add(self, p: RouteProfile) -> None:
+        """Add one profile (weight 1)."""
+        _check_inputs([p], "running profile")
+        rci, t, aux = _on_grid(p, self.grid, self.step, self.length, self.mass_kg)
+        self.rci_sum += rci
+        self.t_sum += t
+        self.aux_sum += aux
+        r = _on_grid(p, self.rmse_grid, self.rmse_step, self.length, self.rmse_mass_kg)[0][1:]
+        if self._baseline is None:
+            self._baseline = r
+        self._rmse_sum += r
+        self.count += 1
+        running = self._rmse_sum / self.count
+        self._rmse.append(float(np.sqrt(np.mean((running - self._baseline) ** 2))))
+        self.trip_count += p.trip_count
+        self.measured_kwh.append(p.measured_kwh)
+        for ids, key in ((self.trip_ids, "trip_id"), (self.vehicle_ids, "vehicle_id")):
+            ids.update(dict.fromkeys(_ids([p], key)))
+        self.averaged.append(
+            {"kind": p.kind, "trip_count": p.trip_count, "mass_kg": p.mass_kg,
+             "length_m": p.length_m}
+        )  # fmt: skip
+
+    def profile(self, route_id: str, kind: str, provenance: dict[str, Any]) -> RouteProfile:
+        """The average of the profiles added, as :func:`average_profiles` gives it."""
+        if not self.count:
+            raise ProfileError(f"no trip profile was added for route {route_id!r}")
+        n = float(self.count)
+        prov: dict[str, Any] = {
+            "trip_ids": list(self.trip_ids),
+            "vehicle_ids": list(self.vehicle_ids),
+            "averaged": list(self.averaged),
+        }
+        prov.update(provenance)
+        return RouteProfile(
+            route_id=route_id,
+            kind=kind,
+            distance_m=self.grid,
+            rci_m_s2=self.rci_sum / n,
+            time_s=self.t_sum / n,
+            aux_power_w=self.aux_sum / n,
+            trip_count=self.trip_count,
+            mass_kg=self.mass_kg,
+            measured_kwh=float(np.sum(np.ones(self.count) * np.array(self.measured_kwh)) / n),
+            provenance=prov,
+        )
+
+    def rmse(self) -> RmseCurve:
+        """The RMSE curve of the profiles added, as :func:`rmse_curve` gives it [m/s^2]."""
+        return RmseCurve(
+            trip_count=np.arange(1, self.count + 1, dtype=np.int64),
+            rmse_m_s2=np.array(self._rmse, dtype=np.float64),
+        )
 
 
 def updated_profile(
