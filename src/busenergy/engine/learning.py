@@ -117,7 +117,19 @@ class Learner:
         self.redone_updates = 0
 
     def new_trip_id(self, vehicle_id: str, route_id: str, start_time_s: float) -> str:
-        """A trip id unique within the store."""
+        """The id of a trip starting now: the stored trip's when the store already holds a
+        trip of this vehicle and departure time (data seen again: its predictions then carry
+        the id of the trip its Trips row names, flagged ``already_stored`` at the end), else
+        a new id unique within the store.
+
+        The store is asked through its optional ``stored_trip_id(vehicle_id, start_time)``
+        (None when it holds no such trip); a store without it gives a new id always.
+        """
+        find = getattr(self.store, "stored_trip_id", None)
+        if find is not None and math.isfinite(start_time_s):
+            stored = find(vehicle_id, start_time_s)
+            if stored is not None:
+                return str(stored)
         return self.store.new_trip_id(vehicle_id, route_id, start_time_s)
 
     def trip_finished(self, summary: TripSummary, record: TripRecord | None) -> TripSummary:

@@ -17,6 +17,7 @@ class MemoryStore:
     pending: dict[str, list[tuple[str, RouteProfile]]] = field(default_factory=dict)
     _counter: int = 0
     _seen: set[tuple[str, float]] = field(default_factory=set)
+    _trip_of: dict[tuple[str, float], str] = field(default_factory=dict)
 
     def load_profile(self, route_id: str, kind: str) -> RouteProfile | None:
         return self.profiles.get((route_id, kind))
@@ -28,6 +29,10 @@ class MemoryStore:
         self._counter += 1
         return f"{route_id}:{vehicle_id}:{self._counter}"
 
+    def stored_trip_id(self, vehicle_id: str, start_time: float) -> str | None:
+        """The id of the stored trip of this vehicle and departure time, or None."""
+        return self._trip_of.get((vehicle_id, start_time))
+
     def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool:
         key = (summary.vehicle_id, summary.start_time)  # a trip is its vehicle and departure
         if key in self._seen:
@@ -36,6 +41,7 @@ class MemoryStore:
                 return False
             del self.trips[i]
         self._seen.add(key)
+        self._trip_of[key] = summary.trip
         self.trips.append(summary)
         if trip_profile is not None:
             self.pending.setdefault(summary.route_id, []).append((summary.trip, trip_profile))
