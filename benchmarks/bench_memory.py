@@ -7,8 +7,10 @@ The demo's data (Makefile ``demo``: route 401, 3 buses, 4 days, seed 7) is simul
 per scale and cached under ``out/bench_memory/`` (10x: 10 buses, 12 days, seed 7); every
 command then runs as its own subprocess and its peak resident memory is read from the
 kernel (``os.wait4``: the child's ``ru_maxrss``). Printed per scale and command: samples,
-peak RSS, bytes per input sample, wall time; then the ratio of the peaks 10x / 1x (aim:
-near 1, memory bounded by the fleet, not the data).
+peak RSS, bytes per input sample, wall time; then a table with each command's peak and
+bytes per input sample at every scale side by side and the ratio of the peaks 10x / 1x
+(aim: near 1, memory bounded by the fleet, not the data; 10x has 10 buses against 3, so
+what the engine holds per bus grows). ``--commands profile`` alone builds route 401-A only.
 
 ``--before-src`` runs the same commands a second time with another checkout's ``src`` first
 on ``PYTHONPATH`` (e.g. main's code, "before") and prints the after/before ratio. The
@@ -72,7 +74,7 @@ def run_scale(
 ) -> dict[str, tuple[float, float, int]]:
     data = simulate(scale)
     n = samples(data)
-    work = CACHE / f"run-{label}-x{scale}"
+    work = CACHE / f"run-{label}-{'-'.join(commands)}-x{scale}"  # runs may overlap
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     store = work / "store.sqlite"
@@ -81,7 +83,9 @@ def run_scale(
     cli = [sys.executable, "-m", "busenergy.cli"]
     out: dict[str, tuple[float, float, int]] = {}
     steps: list[tuple[str, list[str]]] = []
-    for route in ("401-A", "401-B"):  # the replay needs both profiles
+    # the replay and the evaluation need both profiles; "profile" alone builds 401-A only
+    built = ("401-A", "401-B") if {"replay", "evaluate"} & set(commands) else ("401-A",)
+    for route in built if "profile" in commands or "replay" in commands else ():
         build = [*cli, "profile", "build", "--routes", routes, "--route", route]
         steps.append((f"profile build {route}", [*build, "--store", str(store), "--report",
                       str(work), tel]))  # fmt: skip
@@ -105,6 +109,27 @@ def run_scale(
     return out
 
 
+def side_by_side(results: dict[int, dict[str, tuple[float, float, int]]], label: str) -> None:
+    """One line per command: peak RSS and bytes per input sample at each scale, and the ratio
+    of the peaks largest / smallest scale."""
+    scales = sorted(results)
+    n = {s: samples(simulate(s)) for s in scales}
+    lo, hi = scales[0], scales[-1]
+    head = "".join(f" {f'peak {s}x':>11s} {f'B/smp {s}x':>10s}" for s in scales)
+    ratio = f"  ratio {hi}x/{lo}x" if len(scales) > 1 else ""
+    print(f"{label}: peak RSS [MB] and bytes per input sample, side by side")
+    print(f"  {'command':22s}{head}{ratio}")
+    names = [k for k in results[lo] if all(k in results[s] for s in scales)]
+    for name in names:
+        cells = "".join(
+            f" {results[s][name][0]:11.1f} {results[s][name][0] * 2**20 / n[s]:10.1f}"
+            for s in scales
+        )
+        r = f"  {results[hi][name][0] / results[lo][name][0]:11.2f}" if len(scales) > 1 else ""
+        print(f"  {name:22s}{cells}{r}")
+    print("  input samples:" + "".join(f" {s}x {n[s]:,}" for s in scales))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scales", default="1,10", help="comma-separated: 1, 2, 3, 10")
@@ -120,18 +145,17 @@ def main() -> None:
     print("peak resident memory per command (os.wait4 ru_maxrss of the subprocess)")
     after_src = None if args.after_src is None else args.after_src.resolve()
     after = {s: run_scale(s, commands, after_src, "after") for s in scales}
-    if len(scales) > 1:
-        lo, hi = min(scales), max(scales)
-        print(f"ratio of peaks {hi}x / {lo}x (aim: near 1):")
-        for name in after[lo]:
-            if name in after[hi]:
-                print(f"  {name:22s} {after[hi][name][0] / after[lo][name][0]:6.2f}")
+    side_by_side(after, "after")
     if args.before_src is not None:
-        for s in [int(x) for x in args.before_scales.split(",") if x.strip()]:
-            before = run_scale(s, commands, args.before_src.resolve(), "before")
+        before = {
+            s: run_scale(s, commands, args.before_src.resolve(), "before")
+            for s in [int(x) for x in args.before_scales.split(",") if x.strip()]
+        }
+        side_by_side(before, "before")
+        for s, runs in before.items():
             if s in after:
                 print(f"ratio of peaks after / before at {s}x:")
-                for name, (rss_mb, _, _) in before.items():
+                for name, (rss_mb, _, _) in runs.items():
                     if name in after[s]:
                         print(f"  {name:22s} {after[s][name][0] / rss_mb:6.2f}")
 
