@@ -141,6 +141,18 @@ def test_list_trips_filters_by_route_and_orders_by_start(store: Store, make_summ
     assert store.list_trips("nope") == []
 
 
+def test_stored_trip_id_finds_the_trip_of_a_vehicle_and_departure(
+    store: Store, make_summary: Any
+) -> None:
+    """Issue 7 (notes): what the Learner asks at a trip start to keep a rerun's trip ids."""
+    store.save_trip(make_summary("a", start_time=100.25), None)
+    store.save_trip(make_summary("c", route_id="401-B", start_time=50.0), None)
+    assert store.stored_trip_id("7", 100.25) == "a"
+    assert store.stored_trip_id("7", 50.0) == "c"
+    assert store.stored_trip_id("7", 100.0) is None
+    assert store.stored_trip_id("8", 100.25) is None
+
+
 def test_duplicate_trip_id_is_refused(store: Store, make_summary: Any) -> None:
     store.save_trip(make_summary("t1"), None)
     with pytest.raises(StoreError, match="trip t1 is already stored in .*new_trip_id"):

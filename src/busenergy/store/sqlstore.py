@@ -389,6 +389,20 @@ class Store:
             t = schema.trips
             return conn.execute(sa.select(t.c.trip).where(t.c.trip == trip)).first() is not None
 
+    def stored_trip_id(self, vehicle_id: str, start_time: float) -> str | None:
+        """The id of the stored trip of this vehicle and departure time, or None.
+
+        The Learner gives a trip seen again (a rerun) this id at its start, so that its
+        predictions name the trip the store holds (issue 7).
+        """
+        t = schema.trips
+        query = sa.select(t.c.trip).where(
+            t.c.vehicle_id == vehicle_id, t.c.start_time == _float_to_db(start_time)
+        )
+        with self._read("look up a trip") as conn:
+            row = conn.execute(query).first()
+        return None if row is None else str(row.trip)
+
     def list_trips(self, route_id: str | None = None) -> list[TripSummary]:
         """Stored trip summaries, by start time then trip id."""
         t = schema.trips
