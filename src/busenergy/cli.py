@@ -633,6 +633,16 @@ def evaluate_cmd(
     ] = 14,
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     engine: EngineOpt = "batch",
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare",
+            help="Instead of the scenarios: the source's algorithm, a planner's fixed kWh per "
+            "trip and ours side by side on the validation (held-out) days, with the 90 % "
+            "interval calibrated on the training days (comparison.csv, interval.json, "
+            "comparison.html).",
+        ),
+    ] = False,
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -667,10 +677,13 @@ def evaluate_cmd(
                 estimator=estimator, projection=projection, update_history_trips=history
             )
             out_dir.mkdir(parents=True, exist_ok=True)
+            api = EngineApi(
+                build_profile, partial(replay, engine=engine), open_store, streaming=True
+            )
+            if compare:
+                _compare(train, validation, route_set, ids, out_dir, settings, api)
+                return
             try:
-                api = EngineApi(
-                    build_profile, partial(replay, engine=engine), open_store, streaming=True
-                )
                 result = run_evaluation(
                     train, validation, route_set, ids, out_dir, settings, truth=truth_frame, api=api
                 )
@@ -683,6 +696,28 @@ def evaluate_cmd(
         for table in direction_tables(result):
             out.print(table)
         out.print(f"report: {path}")
+
+
+def _compare(
+    train: Any, held_out: Any, routes: Any, ids: list[str], out_dir: Path, settings: Any, api: Any
+) -> None:
+    """``evaluate --compare``: run, print the table and the aims, write the outputs."""
+    from busenergy.evaluate.compare import run_comparison
+    from busenergy.evaluate.compare_report import comparison_table, write_comparison
+
+    try:
+        result = run_comparison(train, held_out, routes, ids, out_dir, settings, api=api)
+    finally:
+        for label, part in (("training days", train), ("held-out days", held_out)):
+            err.print(f"  {label}:", markup=False, highlight=False)
+            _print_read_report(part)
+    path = write_comparison(result, out_dir)
+    out.print(comparison_table(result))
+    for line in result.aims():
+        out.print("  " + line, markup=False, highlight=False)
+    for note in result.notes:
+        out.print("  " + note, markup=False, highlight=False)
+    out.print(f"report: {path}")
 
 
 @app.command("simulate")

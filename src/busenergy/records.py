@@ -159,6 +159,10 @@ class Prediction(NamedTuple):
     bridged_kwh : float
         Part of ``measured_kwh`` that is the model's estimate over gaps in the data, not a
         measurement; the reliability counts it as possible error [kWh].
+    projected_low_kwh, projected_high_kwh : float
+        The contract's optional 90 % interval of ``projected_kwh`` (issue 12 point 6:
+        past trips' error quantiles at this progress plus the filters' variance,
+        :mod:`busenergy.engine.interval`); NaN where none is given [kWh].
     """
 
     time: float
@@ -182,13 +186,16 @@ class Prediction(NamedTuple):
     aux_measured_kwh: float
     checks: int
     bridged_kwh: float = 0.0
+    projected_low_kwh: float = _NAN
+    projected_high_kwh: float = _NAN
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (JSON-ready but for NaN), in column order."""
         return self._asdict()
 
 
-#: Columns of a prediction, in order: the contract's first, then extras.
+#: Columns of a prediction, in order: the contract's first, then extras, then the
+#: contract's optional interval columns (added last so that positional records stay valid).
 PREDICTION_COLUMNS: tuple[str, ...] = Prediction._fields
 
 #: Order in which reference-profile kinds are tried for a trip (SYSTEM.md 8: updated if

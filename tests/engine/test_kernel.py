@@ -449,3 +449,39 @@ def test_cache_dir_falls_back_to_the_user_cache(monkeypatch, tmp_path):
     monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere/else")
     _kernel._cache_dir()  # a cache folder the user chose is kept
     assert _kernel.os.environ["NUMBA_CACHE_DIR"] == "/somewhere/else"
+
+
+#: (issue 12 point 6) interval settings: non-default tables and the filters' variance on
+INTERVAL_SETTINGS = EngineSettings(
+    interval_low_pct=(-9.0, -7.0, -6.5, -5.0, -4.0, -3.0, -2.5, -2.0, -1.0, -0.5, -0.2),
+    interval_high_pct=(11.0, 8.0, 7.0, 6.0, 4.5, 3.0, 2.0, 1.5, 1.2, 0.8, 0.3),
+    interval_filter_z=1.645,
+)
+
+
+@pytest.mark.parametrize("battery_only", [False, True])
+def test_interval_columns_are_the_same(bad_day, battery_only):
+    tel, routes, store = bad_day
+    if battery_only:
+        tel = tel.drop(columns=["drive_voltage", "drive_current"])
+        store = _base_store(_table(tel), routes)
+    _, p1, _ = _assert_same(_table(tel), routes, store, INTERVAL_SETTINGS, chunks=2)
+    assert np.isfinite(p1["projected_low_kwh"]).all()
+    assert (p1["projected_low_kwh"] < p1["projected_high_kwh"]).all()
+
+
+def test_interval_settings_change_the_kernel_output(clean_day, clean_store):
+    # the tables and z reach the kernel: the parity case above tests something
+    tel, routes = clean_day
+    table = _table(tel)
+    base = EngineSettings(learning=False)
+    p0 = _batch_predictions(table, routes, clean_store, base)
+    for change, column in (
+        ({"interval_low_pct": INTERVAL_SETTINGS.interval_low_pct}, "projected_low_kwh"),
+        ({"interval_high_pct": INTERVAL_SETTINGS.interval_high_pct}, "projected_high_kwh"),
+        ({"interval_filter_z": 1.645}, "projected_low_kwh"),
+        ({"interval_filter_z": 1.645}, "projected_high_kwh"),
+    ):
+        p1 = _batch_predictions(table, routes, clean_store, replace(base, **change))
+        assert len(p1) == len(p0)
+        assert not np.allclose(p1[column], p0[column], rtol=TOL, atol=TOL), change

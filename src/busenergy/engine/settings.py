@@ -12,6 +12,19 @@ PROJECTIONS = ("remainder", "source")
 POWER_SAMPLING = ("instant", "interval_mean")
 ESTIMATOR_NAMES = ("kalman", "rls", "nlms", "lms")
 
+#: Progress points of the interval tables (issue 12 point 6): 0, 0.1, ..., 1.0 [1].
+INTERVAL_POINTS = 11
+#: Default 5 % and 95 % quantiles of past trips' error of ``projected_kwh`` at progress
+#: 0, 0.1, ..., 1.0, in % of the trip's normative energy: (final measured - projected) /
+#: |normative| [%]. Placeholders
+#: replaced by the calibration below (``busenergy.evaluate.interval``).
+DEFAULT_INTERVAL_LOW_PCT: tuple[float, ...] = (
+    -9.0, -9.4, -10.3, -8.6, -5.8, -5.5, -4.2, -4.3, -3.2, -2.1, 0.0,
+)  # fmt: skip
+DEFAULT_INTERVAL_HIGH_PCT: tuple[float, ...] = (
+    8.3, 12.5, 13.2, 9.0, 7.4, 8.3, 3.7, 4.6, 5.5, 4.4, 0.0,
+)  # fmt: skip
+
 
 @dataclass(frozen=True)
 class EngineSettings:
@@ -98,6 +111,21 @@ class EngineSettings:
         15 -> 5, mean 10 % forecast error 6.9 -> 5.1 %, 25-90 % unchanged (the corrections
         are fully trusted there); make demo's figures no worse. Aux 0.05-0.3 gave 4
         failures but make demo's scenario 2 at 25 % 4.61 -> 4.64 % [1].
+    interval_low_pct, interval_high_pct : tuple of float
+        (issue 12 point 6) The 90 % interval of every projection: the 5 % and 95 %
+        quantiles of past trips' error of the projection in % of the trip's normative
+        energy, (final measured energy - projected) / |normative|, at progress 0, 0.1, ...,
+        1.0 (:data:`INTERVAL_POINTS` values, linear in between). ``projected_low_kwh`` =
+        projected + |normative| * low / 100 - z * s, ``projected_high_kwh`` = projected +
+        |normative| * high / 100 + z * s, s the
+        filters' standard deviation of the remainder
+        (:func:`busenergy.engine.interval.projection_interval`). Calibrated on training
+        trips by ``busenergy evaluate`` (``interval.json``;
+        :func:`busenergy.evaluate.interval.calibrate_interval`) [%].
+    interval_filter_z : float
+        (issue 12 point 6) z above: how many of the filters' standard deviations (the
+        mass and aux-gain variances P times the remaining reference integrals) widen the
+        interval beyond the past trips' spread; 0 uses the spread alone [1].
     """
 
     estimator: str = "kalman"
@@ -131,8 +159,29 @@ class EngineSettings:
     mass_ramp_to_share: float = 0.15
     aux_ramp_from_share: float = 0.1
     aux_ramp_to_share: float = 0.2
+    interval_low_pct: tuple[float, ...] = DEFAULT_INTERVAL_LOW_PCT
+    interval_high_pct: tuple[float, ...] = DEFAULT_INTERVAL_HIGH_PCT
+    interval_filter_z: float = 0.0
 
     def __post_init__(self) -> None:
+        for name in ("interval_low_pct", "interval_high_pct"):
+            # from_dict hands lists (JSON): one accepted type per field, a tuple of floats
+            value = tuple(float(v) for v in getattr(self, name))
+            object.__setattr__(self, name, value)
+            if len(value) != INTERVAL_POINTS or not all(math.isfinite(v) for v in value):
+                raise InputError(
+                    f"engine setting {name} must hold {INTERVAL_POINTS} finite values (progress "
+                    f"0, 0.1, ..., 1), got {list(value)}"
+                )
+        if any(
+            lo > hi for lo, hi in zip(self.interval_low_pct, self.interval_high_pct, strict=True)
+        ):
+            raise InputError("interval_low_pct must not exceed interval_high_pct at any point")
+        if not (math.isfinite(self.interval_filter_z) and self.interval_filter_z >= 0.0):
+            raise InputError(
+                f"engine setting interval_filter_z must be finite and >= 0, got "
+                f"{self.interval_filter_z}"
+            )
         if self.estimator not in ESTIMATOR_NAMES:
             raise InputError(
                 f"unknown estimator {self.estimator!r}; choose one of {', '.join(ESTIMATOR_NAMES)}"

@@ -378,6 +378,10 @@ class VehicleEngine:
         self._limit_frac = settings.error_limit_pct * 0.01
         self._rel_limit = settings.reliability_limit_pct
         self._rel_floor = settings.reliability_floor_share
+        self._int_lo = settings.interval_low_pct
+        self._int_hi = settings.interval_high_pct
+        self._int_last = len(settings.interval_low_pct) - 1
+        self._int_z = settings.interval_filter_z
         self._scheduled = "\0"  # no route_id seen yet
         self.trip: _Trip | None = None
         self.completed: list[TripSummary] = []
@@ -606,6 +610,41 @@ class VehicleEngine:
         remainder_kwh = meas + m_rem * (trip.psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
         projected = remainder_kwh if self._use_remainder else source_kwh
         trip.last_projected_kwh = projected
+        # --- (issue 12 point 6) the 90 % interval: past trips' error quantiles at this
+        # progress plus z filter standard deviations (engine/interval.py's
+        # projection_interval, inlined)
+        last = self._int_last
+        tlo = self._int_lo
+        thi = self._int_hi
+        x = progress * last
+        if not x > 0.0:
+            q_lo = tlo[0]
+            q_hi = thi[0]
+        else:
+            i = int(x)
+            if i >= last:
+                q_lo = tlo[last]
+                q_hi = thi[last]
+            else:
+                f = x - i
+                p0 = tlo[i]
+                q_lo = p0 + f * (tlo[i + 1] - p0)
+                p0 = thi[i]
+                q_hi = p0 + f * (thi[i + 1] - p0)
+        widen = 0.0
+        z = self._int_z
+        if z > 0.0:
+            rest_d = trip.psi_tot - psi_d
+            rest_a = pace * (aux_tot - aux_ref_d) if drivetrain else 0.0
+            var = rest_d * rest_d * trip.mass_p + rest_a * rest_a * (
+                trip.gain_p if drivetrain else 0.0
+            )
+            widen = z * math.sqrt(var) if var > 0.0 else 0.0
+        # the tables are in % of the trip's expected (normative) energy
+        nrm = trip.normative_kwh
+        kwh_per_pct = 0.01 * (nrm if nrm >= 0.0 else -nrm)
+        low_kwh = projected + kwh_per_pct * q_lo - widen
+        high_kwh = projected + kwh_per_pct * q_hi + widen
         # --- error, reliability (SYSTEM.md 7) and checks (SYSTEM.md 9)
         err = (est - meas) / meas * 100.0 if meas > 1e-6 else 0.0
         a = err if err >= 0.0 else -err
@@ -679,6 +718,8 @@ class VehicleEngine:
             y_aux,
             mask,
             bridged_j * INV_J_PER_KWH,
+            low_kwh,
+            high_kwh,
         )
 
     def step_sample(self, sample: Sample) -> Prediction | None:

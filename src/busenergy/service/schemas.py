@@ -42,6 +42,12 @@ class PredictionModel(BaseModel):
     bridged_kwh: float | None = Field(
         None, description="Part of measured_kwh modelled over data gaps [kWh]."
     )
+    projected_low_kwh: float | None = Field(
+        None, description="90 % interval of projected_kwh, low end [kWh]."
+    )
+    projected_high_kwh: float | None = Field(
+        None, description="90 % interval of projected_kwh, high end [kWh]."
+    )
 
     model_config = ConfigDict(extra="allow")
 

@@ -250,8 +250,12 @@ F_SIZE = F_END + 30
     P_MASS_RAMP_TO,
     P_AUX_RAMP_FROM,
     P_AUX_RAMP_TO,
-) = range(30)
-PF_SIZE = 30
+    P_INT_Z,
+    P_INT_LO,  # INT_POINTS values: interval_low_pct
+) = range(32)
+INT_POINTS = 11
+P_INT_HI = P_INT_LO + INT_POINTS  # INT_POINTS values: interval_high_pct
+PF_SIZE = P_INT_HI + INT_POINTS
 (
     PI_DRIVETRAIN,
     PI_INTERVAL_MEAN,
@@ -301,6 +305,8 @@ OUT_COLUMNS = (
     "drive_measured_kwh",
     "aux_measured_kwh",
     "bridged_kwh",
+    "projected_low_kwh",
+    "projected_high_kwh",
 )
 OI_CHECKS, OI_TRIPNO, OI_ROW = 0, 1, 2
 
@@ -899,6 +905,36 @@ def _estimate(  # type: ignore[no-untyped-def]
     remainder_kwh = meas + m_rem * (psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
     projected = remainder_kwh if pi[PI_REMAINDER] else source_kwh
     fs[F_LAST_PROJ] = projected
+    # the 90 % interval (issue 12 point 6): engine/interval.projection_interval, inlined
+    last = INT_POINTS - 1
+    x = progress * last
+    if not x > 0.0:
+        q_lo = pf[P_INT_LO]
+        q_hi = pf[P_INT_HI]
+    else:
+        i = int(x)
+        if i >= last:
+            q_lo = pf[P_INT_LO + last]
+            q_hi = pf[P_INT_HI + last]
+        else:
+            f = x - i
+            p0 = pf[P_INT_LO + i]
+            q_lo = p0 + f * (pf[P_INT_LO + i + 1] - p0)
+            p0 = pf[P_INT_HI + i]
+            q_hi = p0 + f * (pf[P_INT_HI + i + 1] - p0)
+    widen = 0.0
+    z = pf[P_INT_Z]
+    if z > 0.0:
+        rest_d = psi_tot - psi_d
+        rest_a = pace * (aux_tot - aux_ref_d) if drivetrain else 0.0
+        var = rest_d * rest_d * fs[F_MASS_P] + rest_a * rest_a * (
+            fs[F_GAIN_P] if drivetrain else 0.0
+        )
+        widen = z * math.sqrt(var) if var > 0.0 else 0.0
+    nrm = fs[F_NORM]
+    kwh_per_pct = 0.01 * (nrm if nrm >= 0.0 else -nrm)
+    low_kwh = projected + kwh_per_pct * q_lo - widen
+    high_kwh = projected + kwh_per_pct * q_hi + widen
     err = (est - meas) / meas * 100.0 if meas > 1e-6 else 0.0
     a = err if err >= 0.0 else -err
     # the reliability's error (issue 8): vehicle.reliability_error_pct, denominator
@@ -938,6 +974,8 @@ def _estimate(  # type: ignore[no-untyped-def]
     out[14, j] = y_drive
     out[15, j] = y_aux
     out[16, j] = bridged_j * INV_J_PER_KWH
+    out[17, j] = low_kwh
+    out[18, j] = high_kwh
     outi[OI_CHECKS, j] = mask
     outi[OI_TRIPNO, j] = st[S_TRIPNO]
     outi[OI_ROW, j] = row

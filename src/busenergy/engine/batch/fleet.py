@@ -73,7 +73,8 @@ HONOURED_SETTINGS = frozenset(
         "record_step_m record_every_s check_after_samples error_limit_pct "
         "reliability_limit_pct reliability_floor_share mass_half_share "
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
-        "aux_ramp_from_share aux_ramp_to_share"
+        "aux_ramp_from_share aux_ramp_to_share interval_low_pct interval_high_pct "
+        "interval_filter_z"
     ).split()
 )
 
@@ -123,6 +124,11 @@ def _params(settings: EngineSettings, has_drivetrain: bool) -> tuple[np.ndarray,
     pf[kn.P_AUX_RAMP_FROM] = s.aux_ramp_from_share
     pf[kn.P_AUX_RAMP_TO] = s.aux_ramp_to_share
     pf[kn.P_MAX_GAP] = s.max_gap_s
+    pf[kn.P_INT_Z] = s.interval_filter_z
+    if len(s.interval_low_pct) != kn.INT_POINTS:  # EngineSettings checks it; the kernel's size
+        raise ValueError(f"the kernel's interval tables hold {kn.INT_POINTS} points")
+    pf[kn.P_INT_LO : kn.P_INT_LO + kn.INT_POINTS] = s.interval_low_pct
+    pf[kn.P_INT_HI : kn.P_INT_HI + kn.INT_POINTS] = s.interval_high_pct
     pf[kn.P_DRIVE_P0] = spec.drive_p0
     pf[kn.P_AUX_P0] = spec.aux_p0
     for base, norm_at, params in (

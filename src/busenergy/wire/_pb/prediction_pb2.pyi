@@ -10,7 +10,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class Prediction(_message.Message):
-    __slots__ = ("time", "vehicle_id", "route_id", "trip", "distance", "progress", "normative_kwh", "projected_kwh", "measured_kwh", "estimated_kwh", "reliability", "mass_kg", "aux_gain", "error_pct", "deviation_pct", "remainder_kwh", "source_kwh", "drive_measured_kwh", "aux_measured_kwh", "checks", "bridged_kwh")
+    __slots__ = ("time", "vehicle_id", "route_id", "trip", "distance", "progress", "normative_kwh", "projected_kwh", "measured_kwh", "estimated_kwh", "reliability", "mass_kg", "aux_gain", "error_pct", "deviation_pct", "remainder_kwh", "source_kwh", "drive_measured_kwh", "aux_measured_kwh", "checks", "bridged_kwh", "projected_low_kwh", "projected_high_kwh")
     TIME_FIELD_NUMBER: _ClassVar[int]
     VEHICLE_ID_FIELD_NUMBER: _ClassVar[int]
     ROUTE_ID_FIELD_NUMBER: _ClassVar[int]
@@ -32,6 +32,8 @@ class Prediction(_message.Message):
     AUX_MEASURED_KWH_FIELD_NUMBER: _ClassVar[int]
     CHECKS_FIELD_NUMBER: _ClassVar[int]
     BRIDGED_KWH_FIELD_NUMBER: _ClassVar[int]
+    PROJECTED_LOW_KWH_FIELD_NUMBER: _ClassVar[int]
+    PROJECTED_HIGH_KWH_FIELD_NUMBER: _ClassVar[int]
     time: float
     vehicle_id: str
     route_id: str
@@ -53,7 +55,9 @@ class Prediction(_message.Message):
     aux_measured_kwh: float
     checks: int
     bridged_kwh: float
-    def __init__(self, time: _Optional[float] = ..., vehicle_id: _Optional[str] = ..., route_id: _Optional[str] = ..., trip: _Optional[str] = ..., distance: _Optional[float] = ..., progress: _Optional[float] = ..., normative_kwh: _Optional[float] = ..., projected_kwh: _Optional[float] = ..., measured_kwh: _Optional[float] = ..., estimated_kwh: _Optional[float] = ..., reliability: _Optional[float] = ..., mass_kg: _Optional[float] = ..., aux_gain: _Optional[float] = ..., error_pct: _Optional[float] = ..., deviation_pct: _Optional[float] = ..., remainder_kwh: _Optional[float] = ..., source_kwh: _Optional[float] = ..., drive_measured_kwh: _Optional[float] = ..., aux_measured_kwh: _Optional[float] = ..., checks: _Optional[int] = ..., bridged_kwh: _Optional[float] = ...) -> None: ...
+    projected_low_kwh: float
+    projected_high_kwh: float
+    def __init__(self, time: _Optional[float] = ..., vehicle_id: _Optional[str] = ..., route_id: _Optional[str] = ..., trip: _Optional[str] = ..., distance: _Optional[float] = ..., progress: _Optional[float] = ..., normative_kwh: _Optional[float] = ..., projected_kwh: _Optional[float] = ..., measured_kwh: _Optional[float] = ..., estimated_kwh: _Optional[float] = ..., reliability: _Optional[float] = ..., mass_kg: _Optional[float] = ..., aux_gain: _Optional[float] = ..., error_pct: _Optional[float] = ..., deviation_pct: _Optional[float] = ..., remainder_kwh: _Optional[float] = ..., source_kwh: _Optional[float] = ..., drive_measured_kwh: _Optional[float] = ..., aux_measured_kwh: _Optional[float] = ..., checks: _Optional[int] = ..., bridged_kwh: _Optional[float] = ..., projected_low_kwh: _Optional[float] = ..., projected_high_kwh: _Optional[float] = ...) -> None: ...
 
 class TripEvent(_message.Message):
     __slots__ = ("vehicle_id", "route_id", "trip", "start_time", "end_time", "distance_m", "measured_kwh", "normative_kwh", "final_projected_kwh", "profile", "status", "drive_kwh", "aux_kwh", "mass_kg", "aux_gain", "flags", "n_samples", "bridged_s", "bridged_kwh")
