@@ -16,13 +16,16 @@ ESTIMATOR_NAMES = ("kalman", "rls", "nlms", "lms")
 INTERVAL_POINTS = 11
 #: Default 5 % and 95 % quantiles of past trips' error of ``projected_kwh`` at progress
 #: 0, 0.1, ..., 1.0, in % of the trip's normative energy: (final measured - projected) /
-#: |normative| [%]. Placeholders
-#: replaced by the calibration below (``busenergy.evaluate.interval``).
+#: |normative| [%]. Calibrated by ``busenergy evaluate --compare`` (``interval.json``,
+#: rounded to 0.1) on line 401 with 2 buses x 3 January days (seed 5) as training days and
+#: an April day (seed 6) held out: the training trips' conformal 5-95 % band (48 trips).
+#: Replay and serve use these unless given others; ``evaluate --compare`` recalibrates on
+#: its own training days.
 DEFAULT_INTERVAL_LOW_PCT: tuple[float, ...] = (
-    -9.0, -9.4, -10.3, -8.6, -5.8, -5.5, -4.2, -4.3, -3.2, -2.1, 0.0,
+    -9.0, -9.6, -11.8, -9.4, -5.7, -5.8, -3.8, -4.5, -3.0, -2.1, 0.0,
 )  # fmt: skip
 DEFAULT_INTERVAL_HIGH_PCT: tuple[float, ...] = (
-    8.3, 12.5, 13.2, 9.0, 7.4, 8.3, 3.7, 4.6, 5.5, 4.4, 0.0,
+    8.3, 11.9, 11.0, 8.6, 6.8, 8.2, 3.4, 4.5, 5.1, 4.1, 0.1,
 )  # fmt: skip
 
 

@@ -196,6 +196,9 @@ def soc_lookup(table: Any) -> Any:
     """``soc_at(vehicle_id, time_s)`` from a telemetry table's ``soc`` column (linear in
     time), or None when the table has no SoC [%]."""
     frame = getattr(table, "frame", None)
+    if frame is None and hasattr(table, "chunks"):  # a stream: one more pass, 3 columns
+        parts = [c.frame[["vehicle_id", "time", "soc"]] for c in table.chunks()]
+        frame = pd.concat(parts, ignore_index=True) if parts else None
     if frame is None or "soc" not in frame.columns:
         return None
     series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
