@@ -33,6 +33,8 @@ def row(t: float, trip: str = "T-A-bus1-000001") -> tuple[object, ...]:
         0.4,
         511,
         0.0,
+        9.1234567,
+        11.1234567,
     )
 
 

@@ -224,7 +224,7 @@ def soc_lookup(table: Any) -> Any:
 def block_soc_errors(
     trips: Sequence[TripPoints], trip_end_s: dict[str, float], soc_at: Any, kwh_per_pct: float
 ) -> tuple[float, float]:
-    """Mean |SoC error| at the trips' ends and at the blocks' ends [% points of SoC].
+    """Mean |SoC error| at the trips' ends and at the blocks' ends, in SoC points [%].
 
     A block is a vehicle's held-out trips of one day (time order). From its first
     departure's SoC, each trip's SoC drop is forecast as the method's pre-trip energy over
