@@ -178,6 +178,7 @@ def summarise_methods(held_out: dict[str, list[TripPoints]]) -> tuple[pd.DataFra
                         "start_time": t.start_time,
                         "point": p,
                         "measured_kwh": t.measured_kwh,
+                        "normative_kwh": t.normative_kwh,
                         "projected_kwh": proj,
                         "projected_low_kwh": lo,
                         "projected_high_kwh": hi,

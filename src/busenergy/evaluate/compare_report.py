@@ -84,7 +84,8 @@ def plot_errors(result: ComparisonResult, path: Path) -> Path:
 
 
 def plot_interval(result: ComparisonResult, path: Path) -> Path:
-    """Ours' interval relative to the projection, and where the trips ended, by point."""
+    """Ours' interval around the projection, and where the held-out trips ended, by point,
+    in % of the trip's normative energy (the interval tables' unit)."""
     fig = Figure(figsize=(7, 4))
     ax = fig.add_subplot()
     trips = result.held_out.get("ours", [])
@@ -101,10 +102,10 @@ def plot_interval(result: ComparisonResult, path: Path) -> Path:
         errs = np.array([t.error_pct(p) for t in trips], dtype=np.float64)
         errs = errs[np.isfinite(errs)]
         ax.plot(np.full(errs.size, p * 100), errs, ".", color="k", alpha=0.4, markersize=4)
-    ax.plot([], [], ".", color="k", label="held-out trips: actual vs projected")
+    ax.plot([], [], ".", color="k", label="held-out trips: actual - projected")
     ax.axhline(0.0, color="tab:blue", lw=1)
     ax.set_xlabel("distance driven [%] (0 = before departure)")
-    ax.set_ylabel("(actual - projected) / projected [%]")
+    ax.set_ylabel("(actual - projected) / normative energy [%]")
     ax.set_title("How far the trip's energy ended from the projection")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right")
