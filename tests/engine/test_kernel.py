@@ -449,3 +449,43 @@ def test_cache_dir_falls_back_to_the_user_cache(monkeypatch, tmp_path):
     monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere/else")
     _kernel._cache_dir()  # a cache folder the user chose is kept
     assert _kernel.os.environ["NUMBA_CACHE_DIR"] == "/somewhere/else"
+
+
+#: issue 12 point 3: trips start from the vehicle's recent state (engine/prior.py); the
+#: start is Python in both engines, the kernel reads it from F_MASS0 / F_GAIN0 (also at a
+#: restart) and weighs the remainder's aux correction against F_GAIN0
+PRIOR_SETTINGS = {
+    "prior-full": EngineSettings(prior_recent_share=1.0, prior_mass_tau_s=7200.0),
+    "prior-fast-decay-nolearn": EngineSettings(
+        learning=False, prior_recent_share=0.6, prior_mass_tau_s=60.0, prior_aux_tau_s=300.0
+    ),
+    "prior-halves": EngineSettings(prior_recent_share=0.8, aux_half_share=0.4, **NO_RAMPS),  # type: ignore[arg-type]
+}
+
+
+@pytest.mark.parametrize("name", list(PRIOR_SETTINGS))
+def test_departure_prior_settings(bad_day, name):
+    tel, routes, store = bad_day
+    table = _table(tel)
+    _assert_same(table, routes, store, PRIOR_SETTINGS[name], chunks=2)
+
+
+def test_departure_prior_changes_the_kernel_output(clean_day, clean_store):
+    # the prior reaches the kernel: the aux gain, the remainder and the projection move,
+    # the source's normative estimate stays (the parity cases above then test something)
+    tel, routes = clean_day
+    table = _table(tel)
+    base = EngineSettings(learning=False)
+    p0 = _batch_predictions(table, routes, clean_store, base)
+    p1 = _batch_predictions(
+        table, routes, clean_store, replace(base, prior_recent_share=1.0, prior_aux_tau_s=1e5)
+    )
+    assert len(p1) == len(p0)
+    for column in ("aux_gain", "remainder_kwh", "projected_kwh"):
+        assert not np.allclose(p1[column], p0[column], rtol=TOL, atol=TOL), column
+    np.testing.assert_array_equal(p1["normative_kwh"], p0["normative_kwh"])
+    # every bus's first trip knows nothing yet: the same numbers as without the prior
+    first = p0.groupby("vehicle_id")["trip"].transform("first") == p0["trip"]
+    np.testing.assert_allclose(
+        p1.loc[first, "projected_kwh"], p0.loc[first, "projected_kwh"], rtol=1e-12
+    )

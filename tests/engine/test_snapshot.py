@@ -106,6 +106,7 @@ def case(
     learning: bool,
     profiles: str,
     estimator: str = "kalman",
+    prior_share: float = 0.0,
 ) -> Case:
     """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
     day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
@@ -128,7 +129,7 @@ def case(
     if not drivetrain:
         frame = frame.assign(drive_voltage=np.nan, drive_current=np.nan)
     samples = list(iter_samples(table_from_frame(frame)))
-    s = EngineSettings(learning=learning, estimator=estimator)
+    s = EngineSettings(learning=learning, estimator=estimator, prior_recent_share=prior_share)
     c = Case(samples, routes, base, s, drivetrain, {}, [], None, None, b"")
     store = copy.deepcopy(base)
     prof, learner = engine_on(store, c)
@@ -158,6 +159,8 @@ CASES = [
     (1, False, True, True, "base"),  # battery alone at 1 Hz with faults
     (10, True, False, True, "none"),  # learning from scratch: recorded trips, then updated
     (10, True, True, True, "base", "rls"),  # another estimator's (theta, P)
+    # issue 12: each trip starts from the last one's estimates (the engine's recent state)
+    (10, True, True, True, "base", "kalman", 0.9),
 ]
 
 

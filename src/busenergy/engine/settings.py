@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from busenergy.engine.prior import PriorParams
 from busenergy.errors import InputError
 
 PROJECTIONS = ("remainder", "source")
@@ -98,6 +99,14 @@ class EngineSettings:
         15 -> 5, mean 10 % forecast error 6.9 -> 5.1 %, 25-90 % unchanged (the corrections
         are fully trusted there); make demo's figures no worse. Aux 0.05-0.3 gave 4
         failures but make demo's scenario 2 at 25 % 4.61 -> 4.64 % [1].
+    prior_recent_share, prior_mass_tau_s, prior_aux_tau_s : float
+        (issue 12) Each trip's filters start from the vehicle's recent state
+        (:mod:`busenergy.engine.prior`): the last complete trip's deviation of mass (as a
+        ratio to its route's reference mass) and aux gain from the reference, times
+        ``share * exp(-gap / tau)``, gap = time between that trip's end and this
+        departure. The trip's first projection is the estimate from these starting
+        values; ``normative_kwh`` stays the source's (unladen mass, gain 1).
+        Share 0 is the source's start (unladen mass, gain 1) [1], [s], [s].
     """
 
     estimator: str = "kalman"
@@ -131,6 +140,9 @@ class EngineSettings:
     mass_ramp_to_share: float = 0.15
     aux_ramp_from_share: float = 0.1
     aux_ramp_to_share: float = 0.2
+    prior_recent_share: float = 0.0
+    prior_mass_tau_s: float = 3600.0
+    prior_aux_tau_s: float = 3600.0
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -185,6 +197,19 @@ class EngineSettings:
                 )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
+        if not (math.isfinite(self.prior_recent_share) and 0.0 <= self.prior_recent_share <= 1.0):
+            raise InputError(
+                f"engine setting prior_recent_share must be within 0..1 (0: off), got "
+                f"{self.prior_recent_share}"
+            )
+        for name in ("prior_mass_tau_s", "prior_aux_tau_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InputError(f"engine setting {name} must be finite and > 0 [s], got {value}")
+
+    def prior_params(self) -> PriorParams:
+        """The departure prior's parameters (:mod:`busenergy.engine.prior`)."""
+        return PriorParams(self.prior_recent_share, self.prior_mass_tau_s, self.prior_aux_tau_s)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form."""

@@ -67,8 +67,9 @@ from busenergy.routes.config import Route, RouteSet
 
 #: Magic bytes every snapshot starts with.
 MAGIC = b"BESN"
-#: Version of the format this module writes and reads.
-FORMAT_VERSION = 1
+#: Version of the format this module writes and reads (2, issue 12: the engine's recent
+#: state and the running trip's prior aux gain ``gain0``).
+FORMAT_VERSION = 2
 #: Flag bit: the body is zlib-compressed.
 FLAG_ZLIB = 1
 _PREFIX = struct.Struct("<4sHHII")

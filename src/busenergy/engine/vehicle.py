@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from busenergy.engine import checks as ck
+from busenergy.engine import prior
 from busenergy.engine.learning import Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
 from busenergy.estimators import get_estimator
@@ -156,6 +157,7 @@ class _Trip:
         "checks",
         "mass0_kg",
         "psi_seen",
+        "gain0",
     )
 
     def __init__(
@@ -212,6 +214,9 @@ class _Trip:
         # weighed against)
         self.psi_seen = 0.0
         self.gain, self.gain_p = gain
+        # the aux gain the trip started from: the prior the remainder's correction is
+        # weighed against (1, or the vehicle's recent state: issue 12)
+        self.gain0 = self.gain
         self.n = 0
         self.bridged_s = 0.0
         self.bridged_j = 0.0
@@ -257,6 +262,7 @@ class _Trip:
             "checks": self.checks,
             "mass0_kg": self.mass0_kg,
             "psi_seen": self.psi_seen,
+            "gain0": self.gain0,
         }
 
     def set_state(
@@ -299,6 +305,7 @@ class _Trip:
         self.checks = int(state["checks"])
         self.mass0_kg = float(state["mass0_kg"])
         self.psi_seen = float(state["psi_seen"])
+        self.gain0 = float(state["gain0"])
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -378,6 +385,9 @@ class VehicleEngine:
         self._limit_frac = settings.error_limit_pct * 0.01
         self._rel_limit = settings.reliability_limit_pct
         self._rel_floor = settings.reliability_floor_share
+        self._prior = settings.prior_params()
+        #: What the vehicle's last complete trip said (issue 12: the next trip's prior).
+        self.recent = prior.UNKNOWN
         self._scheduled = "\0"  # no route_id seen yet
         self.trip: _Trip | None = None
         self.completed: list[TripSummary] = []
@@ -602,7 +612,8 @@ class VehicleEngine:
             if ramp_to > 0.0 and share < ramp_to:
                 a = self._aux_ramp_from
                 w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
-            n_rem = 1.0 + w * (n - 1.0)
+            n0 = trip.gain0
+            n_rem = n0 + w * (n - n0)
         remainder_kwh = meas + m_rem * (trip.psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
         projected = remainder_kwh if self._use_remainder else source_kwh
         trip.last_projected_kwh = projected
@@ -757,11 +768,8 @@ class VehicleEngine:
 
     def _reanchor(self, trip: _Trip, snap: tuple[float, float, float, float, float]) -> None:
         self.detector.begin(snap[0], snap[1])
-        trip.reanchor(
-            snap,
-            (self._drive_theta0_for(trip.route), self._drive_p0),
-            (self._aux_theta0, self._aux_p0),
-        )
+        # a restart begins again from the trip's own prior
+        trip.reanchor(snap, (trip.mass0_kg, self._drive_p0), (trip.gain0, self._aux_p0))
 
     def _drive_theta0_for(self, route: Route) -> float:
         # theta0 = the route's unladen mass (19,000 kg in the source)
@@ -770,11 +778,21 @@ class VehicleEngine:
     def _start_trip(self, route: Route, anchor: tuple[float, float, float, float, float]) -> None:
         self._anchor = (math.nan, math.nan, math.nan, math.nan, math.nan)
         active = self.profiles.active(route.id)
+        start = prior.departure_prior(
+            self._drive_theta0_for(route),
+            self._drive_p0,
+            self._aux_p0,
+            self.recent,
+            anchor[0],
+            self._prior,
+        )
         if active is None:
             lookup, kind, normative = None, "none", math.nan
             profile_ok = False
         else:
             lookup, kind = active.lookup, active.kind
+            # the source's offline estimate (unladen mass, gain 1), the planners'
+            # reference; the trip's first projection is the estimate from its prior
             normative = active.profile.normative_kwh(route.unladen_mass_kg)
             # PROFILE_OK: the profile in use is healthy and no newer one of the route had
             # to be passed over as corrupt or unhealthy (the trip runs on a fallback then)
@@ -791,8 +809,8 @@ class VehicleEngine:
             lookup,
             anchor,
             normative,
-            (self._drive_theta0_for(route), self._drive_p0),
-            (self._aux_theta0, self._aux_p0),
+            (start.mass_kg, start.mass_p),
+            (start.aux_gain, start.aux_gain_p),
         )
         if profile_ok:
             trip.checks = _ALWAYS | ck.PROFILE_OK
@@ -880,6 +898,16 @@ class VehicleEngine:
             bridged_s=trip.bridged_s,
             bridged_kwh=trip.bridged_j / J_PER_KWH,
         )
+        self.recent = prior.recent_after_trip(
+            self.recent,
+            t1,
+            status,
+            trip.lookup is not None,
+            self.has_drivetrain,
+            trip.mass_kg,
+            self._drive_theta0_for(trip.route),
+            trip.gain,
+        )
         record = None
         if status == "complete" and len(trip.rec_t) >= 2:
             record = self._record(trip)
@@ -932,6 +960,7 @@ class VehicleEngine:
             "anchor": list(self._anchor),
             "prev": list(self._prev),
             "drive_theta0": self._drive_theta0,
+            "recent": self.recent.to_list(),
         }
 
     def set_state(
@@ -949,6 +978,7 @@ class VehicleEngine:
         self._anchor = (a[0], a[1], a[2], a[3], a[4])
         self._prev = (p[0], p[1], p[2], p[3], p[4])
         self._drive_theta0 = None if theta0 is None else float(theta0)
+        self.recent = prior.RecentState.from_list([float(x) for x in state["recent"]])
         self.trip = trip
         self.completed = completed
 

@@ -215,8 +215,9 @@ F_END = F_PREV + 5  # 5 values: the trip's end snapshot
     F_STEP_M,
     F_AUX_STEP_S,
     F_AUX_MEAN_W,
-) = range(F_END + 5, F_END + 30)
-F_SIZE = F_END + 30
+    F_GAIN0,  # the trip's prior aux gain (F_MASS0: its prior mass), set by Python
+) = range(F_END + 5, F_END + 31)
+F_SIZE = F_END + 31
 
 # parameters pf[...] (floats) and pi[...] (integers), from EngineSettings
 (
@@ -704,11 +705,11 @@ def _reanchor(fs, st, pf, rt, at, rec_t, rec_d, rec_ed, rec_ea):  # type: ignore
     fs[F_D0] = fs[at + 1]
     fs[F_EB0] = fs[at + 2]
     fs[F_ED0] = fs[at + 3]
-    fs[F_MASS] = rt[st[S_ROUTE], R_MASS]
+    # the trip's prior (engine/prior.py), filled in by Python's _start_trip
+    fs[F_MASS] = fs[F_MASS0]
     fs[F_MASS_P] = pf[P_DRIVE_P0]
-    fs[F_MASS0] = fs[F_MASS]
     fs[F_PSI_SEEN] = 0.0
-    fs[F_GAIN] = 1.0
+    fs[F_GAIN] = fs[F_GAIN0]
     fs[F_GAIN_P] = pf[P_AUX_P0]
     st[S_N] = 0
     fs[F_BR_S] = 0.0
@@ -895,7 +896,8 @@ def _estimate(  # type: ignore[no-untyped-def]
         if ramp_to > 0.0 and share < ramp_to:
             a = pf[P_AUX_RAMP_FROM]
             w = 0.0 if share <= a else w * (share - a) / (ramp_to - a)
-        n_rem = 1.0 + w * (n - 1.0)
+        n0 = fs[F_GAIN0]
+        n_rem = n0 + w * (n - n0)
     remainder_kwh = meas + m_rem * (psi_tot - psi_d) + n_rem * pace * (aux_tot - aux_ref_d)
     projected = remainder_kwh if pi[PI_REMAINDER] else source_kwh
     fs[F_LAST_PROJ] = projected

@@ -32,6 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from busenergy.engine import checks as ck
+from busenergy.engine import prior
 from busenergy.engine.batch import _kernel as kn
 from busenergy.engine.fleet import STEP_COLUMNS
 from busenergy.engine.learning import ActiveProfile, Learner, RouteProfiles
@@ -73,7 +74,8 @@ HONOURED_SETTINGS = frozenset(
         "record_step_m record_every_s check_after_samples error_limit_pct "
         "reliability_limit_pct reliability_floor_share mass_half_share "
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
-        "aux_ramp_from_share aux_ramp_to_share"
+        "aux_ramp_from_share aux_ramp_to_share prior_recent_share prior_mass_tau_s "
+        "prior_aux_tau_s"
     ).split()
 )
 
@@ -179,6 +181,7 @@ class _Vehicle:
         "route_index",
         "profile_kind",
         "completed",
+        "recent",
     )
 
     def __init__(self, vehicle_id: str, n_routes: int, has_drivetrain: bool) -> None:
@@ -190,6 +193,7 @@ class _Vehicle:
         self.route_index = -1
         self.profile_kind = "none"
         self.completed: list[TripSummary] = []
+        self.recent = prior.UNKNOWN
 
     def grow(self) -> None:
         n = self.rec[0].shape[0]
@@ -246,6 +250,9 @@ class BatchFleet:
             else None
         )
         self._pf, self._pi = _params(settings, has_drivetrain)
+        self._drive_p0 = float(self._pf[kn.P_DRIVE_P0])
+        self._aux_p0 = float(self._pf[kn.P_AUX_P0])
+        self._prior = settings.prior_params()
         rs = routes.routes
         nr = len(rs)
         rt = np.zeros((max(nr, 1), kn.R_SIZE))
@@ -439,6 +446,16 @@ class BatchFleet:
         route = self.routes.routes[ri]
         anchor_t = float(fs[kn.F_ANCHOR])
         active = self.profiles.active(route.id)
+        start = prior.departure_prior(
+            route.unladen_mass_kg,
+            self._drive_p0,
+            self._aux_p0,
+            veh.recent,
+            anchor_t,
+            self._prior,
+        )
+        fs[kn.F_MASS0] = start.mass_kg
+        fs[kn.F_GAIN0] = start.aux_gain
         if active is None:
             tables, kind, normative, profile_ok = None, "none", math.nan, False
         else:
@@ -540,6 +557,16 @@ class BatchFleet:
             n_samples=int(st[kn.S_N]),
             bridged_s=float(fs[kn.F_BR_S]),
             bridged_kwh=float(fs[kn.F_BR_J]) / J_PER_KWH,
+        )
+        veh.recent = prior.recent_after_trip(
+            veh.recent,
+            t1,
+            status,
+            has_lookup,
+            self.has_drivetrain,
+            float(fs[kn.F_MASS]),
+            route.unladen_mass_kg,
+            float(fs[kn.F_GAIN]),
         )
         record = None
         if status == "complete" and n_rec + 1 >= 2:
