@@ -475,7 +475,7 @@ def test_departure_prior_changes_the_kernel_output(clean_day, clean_store):
     # the source's normative estimate stays (the parity cases above then test something)
     tel, routes = clean_day
     table = _table(tel)
-    base = EngineSettings(learning=False)
+    base = EngineSettings(learning=False, prior_recent_share=0.0)
     p0 = _batch_predictions(table, routes, clean_store, base)
     p1 = _batch_predictions(
         table, routes, clean_store, replace(base, prior_recent_share=1.0, prior_aux_tau_s=1e5)

@@ -58,9 +58,8 @@ def test_recent_state_after_a_trip():
     # nothing: the state stays
     for status, has_profile in (("abandoned", True), ("complete", False)):
         assert recent_after_trip(s, 90.0, status, has_profile, True, 1.0, 1.0, 9.0) is s
-    # battery power only: the gain is not estimated, only the mass is carried
-    b = recent_after_trip(s, 90.0, "complete", True, False, 19000.0, 19000.0, 1.0)
-    assert b.end_time_s == 90.0 and b.mass_ratio == 1.0 and math.isnan(b.aux_gain)
+    # battery power only: nothing is carried (the gain is fixed, the mass absorbs aux)
+    assert recent_after_trip(s, 90.0, "complete", True, False, 19000.0, 19000.0, 1.0) is s
     # a run-away estimate is not carried
     r = recent_after_trip(s, 90.0, "complete", True, True, 60000.0, 19000.0, 1.1)
     assert math.isnan(r.mass_ratio) and r.aux_gain == 1.1
@@ -102,7 +101,7 @@ def test_second_trip_of_a_cold_morning_starts_from_the_first():
     gain (about 1.6, 2 minutes before): their departure error must shrink to less than
     60 %, the first trip's stay the same.
     """
-    off = EngineSettings(learning=False)
+    off = EngineSettings(learning=False, prior_recent_share=0.0)
     on = EngineSettings(learning=False, prior_recent_share=0.9)
     err_off, _ = _departure_errors(off)
     err_on, res = _departure_errors(on)

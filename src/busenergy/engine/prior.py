@@ -193,9 +193,12 @@ def recent_after_trip(
 ) -> RecentState:
     """The vehicle's recent state after a trip ended.
 
-    Only a complete trip that ran on a profile informs it; its final mass estimate (as a
-    ratio to its route's reference mass) and, with drive-train data (the gain is fixed at
-    1 on battery power alone), its final aux gain replace the older values. A value
+    Only a complete trip with drive-train data that ran on a profile informs it; its final
+    mass estimate (as a ratio to its route's reference mass) and its final aux gain
+    replace the older values. On battery power alone nothing is carried: the gain is
+    fixed at 1 there and the mass absorbs the auxiliaries' deviation too, and carrying it
+    made the 10 % forecast worse (``benchmarks/bench_departure.py --routes BT --seeds 9
+    --days 2 --faults no_drivetrain``: 3.20 -> 3.39 %, departure 3.55 -> 3.43 %). A value
     outside :data:`MASS_RATIO_RANGE` / :data:`GAIN_RANGE` or not finite is not carried
     (NaN: the next trip starts from the reference for it); when neither is usable the
     state before the trip stays as it was.
@@ -219,13 +222,13 @@ def recent_after_trip(
     aux_gain : float
         The trip's final aux gain [1].
     """
-    if status != "complete" or not has_profile or not math.isfinite(end_time_s):
+    if status != "complete" or not has_profile or not has_drivetrain:
+        return recent
+    if not math.isfinite(end_time_s):
         return recent
     ratio = mass_kg / reference_mass_kg if reference_mass_kg > 0.0 else math.nan
     ok_mass = math.isfinite(ratio) and MASS_RATIO_RANGE[0] <= ratio <= MASS_RATIO_RANGE[1]
-    ok_gain = (
-        has_drivetrain and math.isfinite(aux_gain) and GAIN_RANGE[0] <= aux_gain <= GAIN_RANGE[1]
-    )
+    ok_gain = math.isfinite(aux_gain) and GAIN_RANGE[0] <= aux_gain <= GAIN_RANGE[1]
     if not ok_mass and not ok_gain:
         return recent
     return RecentState(

@@ -106,7 +106,14 @@ class EngineSettings:
         ``share * exp(-gap / tau)``, gap = time between that trip's end and this
         departure. The trip's first projection is the estimate from these starting
         values; ``normative_kwh`` stays the source's (unladen mass, gain 1).
-        Share 0 is the source's start (unladen mass, gain 1) [1], [s], [s].
+        Share 0 is the source's start (unladen mass, gain 1). Chosen with
+        ``benchmarks/bench_departure.py`` on line 401 seed 3 (shares 0 / 0.5 / 0.8: mean
+        error of the pre-trip estimate from these starting values 7.9 / 5.5 / 4.7 %, at
+        10 % 4.96 / 4.44 / 4.55 %, from 25 % on
+        unchanged) and checked on held-out cases (401 and BT, seeds 11 and 5; 401 seed 21
+        trained in January, evaluated in July): README, "At departure". On battery power
+        alone nothing is carried (:func:`busenergy.engine.prior.recent_after_trip`)
+        [1], [s], [s].
     """
 
     estimator: str = "kalman"
@@ -140,7 +147,7 @@ class EngineSettings:
     mass_ramp_to_share: float = 0.15
     aux_ramp_from_share: float = 0.1
     aux_ramp_to_share: float = 0.2
-    prior_recent_share: float = 0.0
+    prior_recent_share: float = 0.8
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
 
