@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from busenergy.engine.prior import PriorParams
 from busenergy.errors import InputError
 
 PROJECTIONS = ("remainder", "source")
@@ -129,6 +130,21 @@ class EngineSettings:
         (issue 12 point 6) z above: how many of the filters' standard deviations (the
         mass and aux-gain variances P times the remaining reference integrals) widen the
         interval beyond the past trips' spread; 0 uses the spread alone [1].
+    prior_recent_share, prior_mass_tau_s, prior_aux_tau_s : float
+        (issue 12) Each trip's filters start from the vehicle's recent state
+        (:mod:`busenergy.engine.prior`): the last complete trip's deviation of mass (as a
+        ratio to its route's reference mass) and aux gain from the reference, times
+        ``share * exp(-gap / tau)``, gap = time between that trip's end and this
+        departure. The trip's first projection is the estimate from these starting
+        values; ``normative_kwh`` stays the source's (unladen mass, gain 1).
+        Share 0 is the source's start (unladen mass, gain 1). Chosen with
+        ``benchmarks/bench_departure.py`` on line 401 seed 3 (shares 0 / 0.5 / 0.8: mean
+        error of the pre-trip estimate from these starting values 7.9 / 5.5 / 4.7 %, at
+        10 % 4.96 / 4.44 / 4.55 %, from 25 % on
+        unchanged) and checked on held-out cases (401 and BT, seeds 11 and 5; 401 seed 21
+        trained in January, evaluated in July): README, "At departure". On battery power
+        alone nothing is carried (:func:`busenergy.engine.prior.recent_after_trip`)
+        [1], [s], [s].
     """
 
     estimator: str = "kalman"
@@ -165,6 +181,9 @@ class EngineSettings:
     interval_low_pct: tuple[float, ...] = DEFAULT_INTERVAL_LOW_PCT
     interval_high_pct: tuple[float, ...] = DEFAULT_INTERVAL_HIGH_PCT
     interval_filter_z: float = 0.0
+    prior_recent_share: float = 0.8
+    prior_mass_tau_s: float = 3600.0
+    prior_aux_tau_s: float = 3600.0
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -237,6 +256,19 @@ class EngineSettings:
                 )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
+        if not (math.isfinite(self.prior_recent_share) and 0.0 <= self.prior_recent_share <= 1.0):
+            raise InputError(
+                f"engine setting prior_recent_share must be within 0..1 (0: off), got "
+                f"{self.prior_recent_share}"
+            )
+        for name in ("prior_mass_tau_s", "prior_aux_tau_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InputError(f"engine setting {name} must be finite and > 0 [s], got {value}")
+
+    def prior_params(self) -> PriorParams:
+        """The departure prior's parameters (:mod:`busenergy.engine.prior`)."""
+        return PriorParams(self.prior_recent_share, self.prior_mass_tau_s, self.prior_aux_tau_s)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form."""
