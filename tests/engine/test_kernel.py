@@ -274,6 +274,23 @@ def test_battery_only(tmp_path, settings):
     assert all("battery_only" in t.flags for t in trips)
 
 
+@pytest.mark.parametrize("faults", ["no_drivetrain", "no_drivetrain,gaps,nan_current,high_rate"])
+def test_battery_only_split(tmp_path, faults):
+    # the standstill split (issue 8): recorder, aux filter from standstills, bounded
+    # aux correction; base profiles built with the split carry an aux part
+    settings = EngineSettings(battery_only_split=True)
+    tel, routes = _simulate(tmp_path, faults, seed=8)
+    table = _table(tel)
+    store = MemoryStore()
+    for rid in routes.ids:
+        build_profile(table, routes, rid, store, settings=settings)
+    assert all(p.aux_power_w.max() > 0.0 for p in store.profiles.values())
+    trips, preds, _ = _assert_same(table, routes, store, settings)
+    assert all("battery_only" in t.flags for t in trips)
+    gains = preds["aux_gain"].to_numpy()
+    assert np.any(gains != 1.0), "the aux gain never learned: the split is not exercised"
+
+
 @pytest.mark.parametrize(
     "settings",
     [
@@ -449,3 +466,15 @@ def test_cache_dir_falls_back_to_the_user_cache(monkeypatch, tmp_path):
     monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere/else")
     _kernel._cache_dir()  # a cache folder the user chose is kept
     assert _kernel.os.environ["NUMBA_CACHE_DIR"] == "/somewhere/else"
+
+
+def test_charging_inside_a_trip(tmp_path):
+    # issue 8: a charger feeding the battery at a standstill inside a trip is flagged
+    # ``charging`` by both engines alike (tests/engine/test_split.py: not learned from)
+    from tests.engine.test_split import _charge_inside_a_trip
+
+    tel, routes = _simulate(tmp_path, seed=5)
+    charged, _ = _charge_inside_a_trip(tel, routes)
+    store = _base_store(_table(tel), routes)
+    trips, _, _ = _assert_same(_table(charged), routes, store, EngineSettings())
+    assert sum("charging" in t.flags.split(";") for t in trips) == 1

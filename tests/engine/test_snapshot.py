@@ -106,13 +106,16 @@ def case(
     learning: bool,
     profiles: str,
     estimator: str = "kalman",
+    split: bool = False,
 ) -> Case:
     """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
     day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
     routes = route_set()
     base = MemoryStore()
+    s = EngineSettings(learning=learning, estimator=estimator, battery_only_split=split)
     if profiles == "base":
         for rid in ("T-A", "T-B"):
+            # (with the split: profiles from a drive-train feed, the bus on battery alone)
             build_profile(table_from_frame(day), routes, rid, base)
     frame = day
     if faults:
@@ -128,7 +131,6 @@ def case(
     if not drivetrain:
         frame = frame.assign(drive_voltage=np.nan, drive_current=np.nan)
     samples = list(iter_samples(table_from_frame(frame)))
-    s = EngineSettings(learning=learning, estimator=estimator)
     c = Case(samples, routes, base, s, drivetrain, {}, [], None, None, b"")
     store = copy.deepcopy(base)
     prof, learner = engine_on(store, c)
@@ -158,6 +160,8 @@ CASES = [
     (1, False, True, True, "base"),  # battery alone at 1 Hz with faults
     (10, True, False, True, "none"),  # learning from scratch: recorded trips, then updated
     (10, True, True, True, "base", "rls"),  # another estimator's (theta, P)
+    (10, False, False, True, "base", "kalman", True),  # battery alone, standstill split
+    (1, False, True, True, "base", "kalman", True),  # the split at 1 Hz with faults
 ]
 
 
@@ -498,3 +502,11 @@ def test_forged_fields_that_must_be_refused(part, key, value):
             c.settings,
             True,
         )
+
+
+def test_split_cases_exercise_the_split():
+    # the standstill split's state (issue 8) moves: the aux gain learns at standstills
+    for key in [k for k in CASES if len(k) > 6]:
+        c = case(*key)
+        gains = [p.aux_gain for p in c.predictions if p is not None]
+        assert gains and any(g != 1.0 for g in gains), key

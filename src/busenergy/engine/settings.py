@@ -98,6 +98,16 @@ class EngineSettings:
         15 -> 5, mean 10 % forecast error 6.9 -> 5.1 %, 25-90 % unchanged (the corrections
         are fully trusted there); make demo's figures no worse. Aux 0.05-0.3 gave 4
         failures but make demo's scenario 2 at 25 % 4.61 -> 4.64 % [1].
+    battery_only_split : bool
+        (issue 8) On battery power alone, split auxiliary from drive energy at the
+        standstills (:mod:`busenergy.engine.split`): the trip recorder (and so the
+        profiles built from battery-only trips) keeps a drive and an aux part, the mass
+        filter learns from battery - aux, the aux gain from standstills (bounded like the
+        mass, by ``battery_only_half_share`` of the reference aux seen standing). Off by
+        default: on BT (seed 8) it lowers the pre-trip error (the profiles learn better)
+        more than the early forecast error, so issue 8's guarantee (forecast no worse
+        than pre-trip) fails at 10 and 25 % (``benchmarks/battery_only.py --split``).
+        Ignored with drive-train data.
     """
 
     estimator: str = "kalman"
@@ -131,6 +141,7 @@ class EngineSettings:
     mass_ramp_to_share: float = 0.15
     aux_ramp_from_share: float = 0.1
     aux_ramp_to_share: float = 0.2
+    battery_only_split: bool = False
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -183,6 +194,11 @@ class EngineSettings:
                     f"engine settings {name}_ramp_from_share and {name}_ramp_to_share must "
                     f"satisfy 0 <= from <= to <= 1, got {lo} and {hi}"
                 )
+        if not isinstance(self.battery_only_split, bool):
+            raise InputError(
+                f"engine setting battery_only_split must be true or false, got "
+                f"{self.battery_only_split!r}"
+            )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
 

@@ -67,8 +67,9 @@ from busenergy.routes.config import Route, RouteSet
 
 #: Magic bytes every snapshot starts with.
 MAGIC = b"BESN"
-#: Version of the format this module writes and reads.
-FORMAT_VERSION = 1
+#: Version of the format this module writes and reads (2: the running trip carries the
+#: battery-only standstill split, ``stand_e_j`` ... ``prev_psi_a_kwh``, issue 8).
+FORMAT_VERSION = 2
 #: Flag bit: the body is zlib-compressed.
 FLAG_ZLIB = 1
 _PREFIX = struct.Struct("<4sHHII")

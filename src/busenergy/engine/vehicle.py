@@ -25,6 +25,7 @@ import numpy as np
 from busenergy.engine import checks as ck
 from busenergy.engine.learning import Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
+from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.estimators import get_estimator
 from busenergy.profiles import ProfileLookup, TripRecord
 from busenergy.records import Prediction, Sample, TripSummary
@@ -156,6 +157,13 @@ class _Trip:
         "checks",
         "mass0_kg",
         "psi_seen",
+        "stand_e_j",
+        "stand_s",
+        "stand_ref_kwh",
+        "prev_eb_j",
+        "prev_psi_a_kwh",
+        "charged_j",
+        "prev_stand",
     )
 
     def __init__(
@@ -211,6 +219,18 @@ class _Trip:
         # (the normative mass theta0 is also the prior the remainder's correction is
         # weighed against)
         self.psi_seen = 0.0
+        # battery only (issue 8, :mod:`busenergy.engine.split`): battery energy and time
+        # over the standstill intervals, the reference aux energy over the same intervals,
+        # and the previous sample's battery energy and reference aux energy
+        self.stand_e_j = 0.0
+        self.stand_s = 0.0
+        self.stand_ref_kwh = 0.0
+        self.prev_eb_j = 0.0
+        self.prev_psi_a_kwh = 0.0
+        # (issue 8) battery energy fed in (charging) over intervals standing at both ends,
+        # and whether the previous sample stood (1.0) [J, 1]
+        self.charged_j = 0.0
+        self.prev_stand = 0.0
         self.gain, self.gain_p = gain
         self.n = 0
         self.bridged_s = 0.0
@@ -257,6 +277,13 @@ class _Trip:
             "checks": self.checks,
             "mass0_kg": self.mass0_kg,
             "psi_seen": self.psi_seen,
+            "stand_e_j": self.stand_e_j,
+            "stand_s": self.stand_s,
+            "stand_ref_kwh": self.stand_ref_kwh,
+            "prev_eb_j": self.prev_eb_j,
+            "prev_psi_a_kwh": self.prev_psi_a_kwh,
+            "charged_j": self.charged_j,
+            "prev_stand": self.prev_stand,
         }
 
     def set_state(
@@ -299,6 +326,13 @@ class _Trip:
         self.checks = int(state["checks"])
         self.mass0_kg = float(state["mass0_kg"])
         self.psi_seen = float(state["psi_seen"])
+        self.stand_e_j = float(state["stand_e_j"])
+        self.stand_s = float(state["stand_s"])
+        self.stand_ref_kwh = float(state["stand_ref_kwh"])
+        self.prev_eb_j = float(state["prev_eb_j"])
+        self.prev_psi_a_kwh = float(state["prev_psi_a_kwh"])
+        self.charged_j = float(state["charged_j"])
+        self.prev_stand = float(state["prev_stand"])
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -322,7 +356,8 @@ class VehicleEngine:
         Validated settings.
     has_drivetrain : bool
         False when the telemetry has no drive-train columns: the engine then runs on
-        battery power alone (aux gain fixed at 1) and flags each trip ``battery_only``.
+        battery power alone, flags each trip ``battery_only`` and splits auxiliary from
+        drive energy at the standstills (:mod:`busenergy.engine.split`).
     on_record : callable or None
         Called with each completed trip's :class:`TripRecord` (profile building).
     """
@@ -373,6 +408,8 @@ class VehicleEngine:
         self._mass_ramp_to = settings.mass_ramp_to_share
         self._aux_ramp_from = settings.aux_ramp_from_share
         self._aux_ramp_to = settings.aux_ramp_to_share
+        self._stand_speed = settings.stand_speed_m_s
+        self._split = settings.battery_only_split and not has_drivetrain
         self._check_after = settings.check_after_samples
         self._limit_pct = settings.error_limit_pct
         self._limit_frac = settings.error_limit_pct * 0.01
@@ -460,11 +497,29 @@ class VehicleEngine:
         n_s = trip.n + 1
         trip.n = n_s
         drivetrain = self.has_drivetrain
+        # the battery energy of this interval; standing (and no bridged gap) at its end.
+        # (issue 8) Energy flowing in over an interval that stands at both ends is a
+        # charger's (no regeneration without motion): the trip is flagged ``charging``
+        deb = eb - trip.prev_eb_j
+        trip.prev_eb_j = eb
+        standing = cl.speed_m_s <= self._stand_speed and not cl.gap_s > 0.0
+        if standing and deb < 0.0 and trip.prev_stand > 0.0:
+            trip.charged_j -= deb
+        trip.prev_stand = 1.0 if standing else 0.0
         if drivetrain:
             ed = cl.drive_energy_j - trip.ed0
             ea = eb - ed  # the cleaner keeps e_aux = e_bat - e_drive exactly
+        elif self._split:
+            # battery only (issue 8): the battery energy of a standstill interval is
+            # auxiliary energy; the split is the standstill energy plus its mean power over
+            # the time moving (busenergy.engine.split); a bridged gap is the model's
+            if standing:
+                trip.stand_e_j += deb
+                trip.stand_s += cl.dt_s
+            ea = battery_only_aux_j(el, trip.stand_e_j, trip.stand_s, trip.rec_ea[-1])
+            ed = eb - ea
         else:
-            ed = eb  # battery only: no split
+            ed = eb  # battery only, no split: all of it counts as drive
             ea = 0.0
         if d >= trip.next_rec_d or el >= trip.next_rec_t:
             trip.rec_t.append(el)
@@ -512,8 +567,19 @@ class VehicleEngine:
         if drivetrain:
             y_drive = ed * INV_J_PER_KWH
             y_aux = ea * INV_J_PER_KWH
+        elif self._split and trip.aux_tot > 0.0:
+            # battery only, a profile with an aux part (built from split trips): the drive
+            # measurement is battery - the standstill split's aux; the aux filter's
+            # regressor is the reference aux energy over the standstill intervals
+            if standing:
+                trip.stand_ref_kwh += psi_a - trip.prev_psi_a_kwh
+            trip.prev_psi_a_kwh = psi_a
+            y_aux = ea * INV_J_PER_KWH
+            y_drive = meas - y_aux
         else:
-            y_aux = psi_a  # aux as the reference: the gain stays 1
+            # no split, or a profile without an aux part (built without it): its drive
+            # reference holds all of the battery energy, and the gain stays 1
+            y_aux = psi_a
             y_drive = meas - psi_a
         # --- the two scalar filters (R1 scaled to the actual sample interval, whatever the
         # feed's rate; a gap counts as at most MAX_DT_SCALE nominal intervals)
@@ -536,8 +602,16 @@ class VehicleEngine:
             if psi_d > trip.psi_seen:
                 trip.psi_seen = psi_d
         n = trip.gain
-        if psi_a > 0.0 and drivetrain:
-            n, trip.gain_p = self._aux_step(n, trip.gain_p, psi_a, y_aux, scale)
+        if drivetrain:
+            if psi_a > 0.0:
+                n, trip.gain_p = self._aux_step(n, trip.gain_p, psi_a, y_aux, scale)
+                trip.gain = n
+        elif standing and trip.stand_ref_kwh > 0.0:
+            # battery only: the aux gain learns from standstills alone (the cumulative
+            # standstill energies, trip against reference)
+            n, trip.gain_p = self._aux_step(
+                n, trip.gain_p, trip.stand_ref_kwh, trip.stand_e_j * INV_J_PER_KWH, scale
+            )
             trip.gain = n
         est_drive = m * psi_d
         est_aux = n * psi_a
@@ -591,10 +665,13 @@ class VehicleEngine:
             m0 = trip.mass0_kg
             m_rem = m0 + w * (m - m0)
         n_rem = n
-        h = self._aux_half
+        # (our call, issue 8) battery only: the aux gain is read from standstills alone, so
+        # its evidence is the share of the trip's reference aux seen at standstills, and it
+        # is bounded like the mass (battery_only_half_share)
+        h = self._aux_half if drivetrain else self._battery_half
         ramp_to = self._aux_ramp_to if drivetrain else 0.0
         if aux_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
-            share = psi_a / aux_tot
+            share = (psi_a if drivetrain else trip.stand_ref_kwh) / aux_tot
             w = 1.0
             if h > 0.0:
                 x = share * share
@@ -855,8 +932,14 @@ class VehicleEngine:
         if self.has_drivetrain:
             ed = ed1 - trip.ed0
             drive, aux = ed / J_PER_KWH, (eb - ed) / J_PER_KWH
+        elif self._split:
+            # battery only: the standstill split (measured columns stay empty)
+            ea = battery_only_aux_j(t1 - trip.t0, trip.stand_e_j, trip.stand_s, trip.rec_ea[-1])
+            ed, drive, aux = eb - ea, math.nan, math.nan
         else:
             ed, drive, aux = eb, math.nan, math.nan
+        if trip.charged_j > 0.0:
+            trip.flags.add(CHARGING)
         # the end point is always the recorder's last point (exact totals)
         trip.record(t1 - trip.t0, d1 - trip.d0, ed, eb - ed)
         summary = TripSummary(

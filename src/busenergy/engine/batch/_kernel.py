@@ -215,8 +215,19 @@ F_END = F_PREV + 5  # 5 values: the trip's end snapshot
     F_STEP_M,
     F_AUX_STEP_S,
     F_AUX_MEAN_W,
-) = range(F_END + 5, F_END + 30)
-F_SIZE = F_END + 30
+    # battery only (issue 8, busenergy.engine.split): battery energy and time over the
+    # standstill intervals, the reference aux energy over them, the previous sample's
+    # battery energy and reference aux energy (_Trip.stand_e_j ... prev_psi_a_kwh)
+    F_STAND_E_J,
+    F_STAND_S,
+    F_STAND_REF_KWH,
+    F_PREV_EB_J,
+    F_PREV_PSI_A_KWH,
+    # charging while standing (issue 8): energy fed in, previous sample standing (1.0)
+    F_CHARGED_J,
+    F_PREV_STAND,
+) = range(F_END + 5, F_END + 37)
+F_SIZE = F_END + 37
 
 # parameters pf[...] (floats) and pi[...] (integers), from EngineSettings
 (
@@ -260,8 +271,9 @@ PF_SIZE = 30
     PI_EST_KIND,  # 0 kalman, 1 rls, 2 gradient
     PI_D_NORMALISED,
     PI_A_NORMALISED,
-) = range(7)
-PI_SIZE = 7
+    PI_BATTERY_SPLIT,  # battery only and EngineSettings.battery_only_split
+) = range(8)
+PI_SIZE = 8
 EST_KALMAN, EST_RLS, EST_GRADIENT = 0, 1, 2
 
 # route table columns rt[route, ...]: start zone, stop zone, unladen mass
@@ -708,6 +720,13 @@ def _reanchor(fs, st, pf, rt, at, rec_t, rec_d, rec_ed, rec_ea):  # type: ignore
     fs[F_MASS_P] = pf[P_DRIVE_P0]
     fs[F_MASS0] = fs[F_MASS]
     fs[F_PSI_SEEN] = 0.0
+    fs[F_STAND_E_J] = 0.0
+    fs[F_STAND_S] = 0.0
+    fs[F_STAND_REF_KWH] = 0.0
+    fs[F_PREV_EB_J] = 0.0
+    fs[F_PREV_PSI_A_KWH] = 0.0
+    fs[F_CHARGED_J] = 0.0
+    fs[F_PREV_STAND] = 0.0
     fs[F_GAIN] = 1.0
     fs[F_GAIN_P] = pf[P_AUX_P0]
     st[S_N] = 0
@@ -779,9 +798,32 @@ def _estimate(  # type: ignore[no-untyped-def]
     n_s = st[S_N] + 1
     st[S_N] = n_s
     drivetrain = pi[PI_DRIVETRAIN] != 0
+    # this interval's battery energy; standing at its end; charging while standing
+    deb = eb - fs[F_PREV_EB_J]
+    fs[F_PREV_EB_J] = eb
+    standing = fs[F_SPEED] <= pf[P_STAND] and not fs[F_GAP_S] > 0.0
+    if standing and deb < 0.0 and fs[F_PREV_STAND] > 0.0:
+        fs[F_CHARGED_J] -= deb
+    fs[F_PREV_STAND] = 1.0 if standing else 0.0
     if drivetrain:
         ed = fs[F_EDRV] - fs[F_ED0]
         ea = eb - ed
+    elif pi[PI_BATTERY_SPLIT]:
+        # battery only: the standstill split (busenergy.engine.split.battery_only_aux_j)
+        if standing:
+            fs[F_STAND_E_J] += deb
+            fs[F_STAND_S] += fs[F_DT]
+        stand_s = fs[F_STAND_S]
+        ea = 0.0
+        if stand_s > 0.0:
+            moving = el - stand_s
+            if moving < 0.0:
+                moving = 0.0
+            ea = fs[F_STAND_E_J] + fs[F_STAND_E_J] / stand_s * moving
+        last_ea = rec_ea[st[S_REC_N] - 1]
+        if not ea > last_ea:
+            ea = last_ea
+        ed = eb - ea
     else:
         ed = eb
         ea = 0.0
@@ -826,6 +868,12 @@ def _estimate(  # type: ignore[no-untyped-def]
     if drivetrain:
         y_drive = ed * INV_J_PER_KWH
         y_aux = ea * INV_J_PER_KWH
+    elif pi[PI_BATTERY_SPLIT] and fs[F_AUX_TOT] > 0.0:
+        if standing:
+            fs[F_STAND_REF_KWH] += psi_a - fs[F_PREV_PSI_A_KWH]
+        fs[F_PREV_PSI_A_KWH] = psi_a
+        y_aux = ea * INV_J_PER_KWH
+        y_drive = meas - y_aux
     else:
         y_aux = psi_a
         y_drive = meas - psi_a
@@ -847,10 +895,18 @@ def _estimate(  # type: ignore[no-untyped-def]
         if psi_d > fs[F_PSI_SEEN]:
             fs[F_PSI_SEEN] = psi_d
     n = fs[F_GAIN]
-    if psi_a > 0.0 and drivetrain:
+    if drivetrain:
+        if psi_a > 0.0:
+            n, gp = _estimator_step(
+                kind, pf[P_A1], pf[P_A2], pf[P_A3], pi[PI_A_NORMALISED] != 0,
+                n, fs[F_GAIN_P], psi_a, y_aux, scale,
+            )  # fmt: skip
+            fs[F_GAIN_P] = gp
+            fs[F_GAIN] = n
+    elif standing and fs[F_STAND_REF_KWH] > 0.0:
         n, gp = _estimator_step(
             kind, pf[P_A1], pf[P_A2], pf[P_A3], pi[PI_A_NORMALISED] != 0,
-            n, fs[F_GAIN_P], psi_a, y_aux, scale,
+            n, fs[F_GAIN_P], fs[F_STAND_REF_KWH], fs[F_STAND_E_J] * INV_J_PER_KWH, scale,
         )  # fmt: skip
         fs[F_GAIN_P] = gp
         fs[F_GAIN] = n
@@ -884,10 +940,11 @@ def _estimate(  # type: ignore[no-untyped-def]
         m0 = fs[F_MASS0]
         m_rem = m0 + w * (m - m0)
     n_rem = n
-    h = pf[P_AUX_HALF]
+    # battery only: evidence = the reference aux seen at standstills, battery-only bound
+    h = pf[P_AUX_HALF] if drivetrain else pf[P_BATTERY_HALF]
     ramp_to = pf[P_AUX_RAMP_TO] if drivetrain else 0.0
     if aux_tot > 0.0 and (h > 0.0 or ramp_to > 0.0):
-        share = psi_a / aux_tot
+        share = (psi_a if drivetrain else fs[F_STAND_REF_KWH]) / aux_tot
         w = 1.0
         if h > 0.0:
             x = share * share

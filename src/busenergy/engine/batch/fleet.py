@@ -36,6 +36,7 @@ from busenergy.engine.batch import _kernel as kn
 from busenergy.engine.fleet import STEP_COLUMNS
 from busenergy.engine.learning import ActiveProfile, Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
+from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.engine.vehicle import UNPROFILED_SPEED_M_S
 from busenergy.errors import InputError
 from busenergy.estimators import get_estimator
@@ -73,7 +74,7 @@ HONOURED_SETTINGS = frozenset(
         "record_step_m record_every_s check_after_samples error_limit_pct "
         "reliability_limit_pct reliability_floor_share mass_half_share "
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
-        "aux_ramp_from_share aux_ramp_to_share"
+        "aux_ramp_from_share aux_ramp_to_share battery_only_split"
     ).split()
 )
 
@@ -143,6 +144,7 @@ def _params(settings: EngineSettings, has_drivetrain: bool) -> tuple[np.ndarray,
     pi[kn.PI_INTERVAL_MEAN] = 1 if s.power_sampling == "interval_mean" else 0
     pi[kn.PI_REMAINDER] = 1 if s.projection == "remainder" else 0
     pi[kn.PI_CHECK_AFTER] = s.check_after_samples
+    pi[kn.PI_BATTERY_SPLIT] = 1 if s.battery_only_split and not has_drivetrain else 0
     return pf, pi
 
 
@@ -505,12 +507,21 @@ class BatchFleet:
         t0, d0 = float(fs[kn.F_T0]), float(fs[kn.F_D0])
         eb = eb1 - float(fs[kn.F_EB0])
         measured = eb / J_PER_KWH
+        n_rec = int(st[kn.S_REC_N])
         if self.has_drivetrain:
             ed = ed1 - float(fs[kn.F_ED0])
             drive, aux = ed / J_PER_KWH, (eb - ed) / J_PER_KWH
+        elif self.settings.battery_only_split:
+            # battery only: the standstill split (measured columns stay empty)
+            ea = battery_only_aux_j(
+                t1 - t0,
+                float(fs[kn.F_STAND_E_J]),
+                float(fs[kn.F_STAND_S]),
+                float(veh.rec[3][n_rec - 1]),
+            )
+            ed, drive, aux = eb - ea, math.nan, math.nan
         else:
             ed, drive, aux = eb, math.nan, math.nan
-        n_rec = int(st[kn.S_REC_N])
         last = (t1 - t0, d1 - d0, ed, eb - ed)
         rec = [
             np.append(r[:n_rec], np.float32(v)).astype(np.float64)
@@ -518,7 +529,10 @@ class BatchFleet:
         ]
         status = "complete" if st[kn.S_END_STATUS] == kn.STATUS_COMPLETE else "abandoned"
         bits = int(st[kn.S_FLAGS])
-        flags = sorted(name for bit, name in kn.FLAG_NAMES if bits & bit)
+        names = {name for bit, name in kn.FLAG_NAMES if bits & bit}
+        if fs[kn.F_CHARGED_J] > 0.0:
+            names.add(CHARGING)
+        flags = sorted(names)
         has_lookup = bool(st[kn.S_HAS_LOOKUP])
         summary = TripSummary(
             vehicle_id=veh.vehicle_id,
