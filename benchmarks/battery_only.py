@@ -3,7 +3,7 @@
     python benchmarks/battery_only.py [--route BT] [--buses 2] [--days 3] [--seed 8]
                                       [--faults no_drivetrain] [--rates 10,1]
                                       [--half-shares "0,0.8,0;0.3,0.8,0.4"]
-                                      [--ramps 0.05,0.15,0.1,0.2]
+                                      [--ramps 0.05,0.15,0.1,0.2] [--split]
 
 Simulates the route pair (both directions) with the given faults (default: no drive-train
 columns, total battery power only), builds the base profiles from all days but the last,
@@ -48,12 +48,19 @@ def main(argv: list[str] | None = None) -> None:
         help="mass_from,mass_to,aux_from,aux_to: the drive-train evidence ramps of "
         "EngineSettings (0,0,0,0: none, as before issue 8); default: the settings' defaults",
     )
+    ap.add_argument(
+        "--split",
+        action="store_true",
+        help="EngineSettings.battery_only_split: aux/drive split at standstills (issue 8)",
+    )
     args = ap.parse_args(argv)
     ramps: dict[str, float] = {}
     if args.ramps:
         names = ("mass_ramp_from_share", "mass_ramp_to_share")
         names += ("aux_ramp_from_share", "aux_ramp_to_share")
         ramps = dict(zip(names, (float(v) for v in args.ramps.split(",")), strict=True))
+    if args.split:
+        ramps["battery_only_split"] = True
     pair = ROUTE_PAIRS[args.route]
     geoms = pair.geometries()
     cfg = FleetConfig(
@@ -124,6 +131,9 @@ def main(argv: list[str] | None = None) -> None:
                 for (rid, stat), row in table.iterrows():
                     vals = [f"{int(row['n']):8d}", *[f"{row[c]:8.2f}" for c in cols[1:]]]
                     print(f"{rid:12s} {stat:5s} " + " ".join(vals))
+                print(
+                    f"trips flagged charging, left out: {errors.attrs.get('charging_excluded', 0)}"
+                )
                 bad = violations(errors)
                 print("guarantee holds" if not bad else "guarantee fails: " + "; ".join(bad))
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from busenergy.engine.split import CHARGING
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
@@ -135,6 +136,10 @@ class Learner:
                 tp = None
             if tp is None:
                 flags.add("trip_data_unhealthy")
+        if CHARGING in flags:
+            # (issue 8) a charger fed the battery during the trip: its measured energy is
+            # not the trip's, nothing to learn from
+            tp = None
         if not math.isfinite(summary.measured_kwh) or summary.measured_kwh == 0.0:
             if tp is not None:
                 flags.add("trip_data_unhealthy")

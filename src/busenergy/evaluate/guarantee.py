@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from busenergy.engine.split import CHARGING
 from busenergy.evaluate.metrics import FORECAST_FRACTIONS, forecast_errors_pct, relative_error_pct
 from busenergy.evaluate.rates import change_rate
 
@@ -49,11 +50,20 @@ def trip_errors(
     -------
     pandas.DataFrame
         Columns ``trip``, ``route_id``, ``measured_kwh``, ``offline_pct``, then
-        ``forecast_<pct>_pct`` per fraction [kWh, %].
+        ``forecast_<pct>_pct`` per fraction [kWh, %]. Complete trips flagged ``charging``
+        (a charger fed the battery during the trip: its measured energy is not the
+        trip's) are left out; ``attrs["charging_excluded"]`` counts them [1].
     """
     by_trip = dict(tuple(predictions.groupby("trip", sort=False)))
     rows = []
-    for row in trips[trips["status"] == "complete"].itertuples():
+    complete = trips[trips["status"] == "complete"]
+    flags = complete["flags"].fillna("").astype(str) if "flags" in complete else None
+    charging = (
+        flags.map(lambda f: CHARGING in f.split(";")).to_numpy(dtype=bool)
+        if flags is not None
+        else np.zeros(len(complete), dtype=bool)
+    )
+    for row in complete[~charging].itertuples():
         p = by_trip.get(row.trip)
         final = float(row.measured_kwh)
         out = {
@@ -71,7 +81,9 @@ def trip_errors(
         for f, e in errs.items():
             out[_key(f)] = e
         rows.append(out)
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    table.attrs["charging_excluded"] = int(charging.sum())
+    return table
 
 
 def direction_table(errors: pd.DataFrame) -> pd.DataFrame:
