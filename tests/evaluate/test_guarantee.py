@@ -149,3 +149,34 @@ def test_evidence_ramps_are_validated(name, lo, hi):
 def test_evidence_ramps_accept_a_step_and_none():
     EngineSettings(aux_ramp_from_share=0.2, aux_ramp_to_share=0.2)
     EngineSettings(mass_ramp_from_share=0.0, mass_ramp_to_share=0.0)
+
+
+@pytest.mark.slow
+def test_charging_inside_trips_is_left_out_of_the_scoring(tmp_path):
+    # CNS-130 (benchmarks/battery_only.py --route CNS-130 --faults none --buses 2
+    # --days 2 --seed 8 --rates 1): after an A trip the bus passes through B's start zone
+    # at speed (a departure by the contract's rule), loops and stands at the layover
+    # charger inside the zone, so every B trip holds a charge (measured -7 to 3 kWh
+    # against 16 kWh). Those trips are flagged ``charging``, not learned from, and left
+    # out of the guarantee with a count; A (no charger inside its trips) is scored.
+    tel, routes, ids, train_until = _simulate("CNS-130", "none", 2, 2, 8, tmp_path)
+    errors, trips = guarantee_study(
+        tel, routes, ids, train_until, str(tmp_path / "c.sqlite"), 1.0, None
+    )
+    flags = trips["flags"].fillna("").astype(str)
+    charging = flags.str.split(";").map(lambda f: "charging" in f)
+    assert charging.sum() == errors.attrs["charging_excluded"] > 0
+    assert set(trips.loc[charging, "route_id"]) == {"CNS-130-B"}
+    assert set(errors["route_id"]) == {"CNS-130-A"}
+    assert violations(errors) == [], direction_table(errors).to_string()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 8 open: 401 seed 11, 10 % (and B 25 %)")
+def test_drivetrain_guarantee_on_seed_11(tmp_path):
+    # benchmarks/battery_only.py --route 401 --faults none --buses 3 --days 4 --seed 11
+    # --rates 10: 401-A 10 % mean 4.51 vs 3.94 % pre-trip, worst 10.21 vs 8.40 %; 401-B
+    # 10 % 4.04 vs 3.04 %, 25 % 4.32 vs 3.04 % (issue8-split: not fixed)
+    case = _simulate("401", "none", 3, 4, 11, tmp_path)
+    errors = _study(case, tmp_path, 10.0)
+    assert violations(errors) == [], direction_table(errors).to_string()
