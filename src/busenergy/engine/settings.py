@@ -145,6 +145,16 @@ class EngineSettings:
         trained in January, evaluated in July): README, "At departure". On battery power
         alone nothing is carried (:func:`busenergy.engine.prior.recent_after_trip`)
         [1], [s], [s].
+    battery_only_split : bool
+        (issue 8) On battery power alone, split auxiliary from drive energy at the
+        standstills (:mod:`busenergy.engine.split`): the trip recorder (and so the
+        profiles built from battery-only trips) keeps a drive and an aux part, the mass
+        filter learns from battery - aux, the aux gain from standstills (bounded like the
+        mass, by ``battery_only_half_share`` of the reference aux seen standing). Off by
+        default: on BT (seed 8) it lowers the pre-trip error (the profiles learn better)
+        more than the early forecast error, so issue 8's guarantee (forecast no worse
+        than pre-trip) fails at 10 and 25 % (``benchmarks/battery_only.py --split``).
+        Ignored with drive-train data.
     """
 
     estimator: str = "kalman"
@@ -184,6 +194,7 @@ class EngineSettings:
     prior_recent_share: float = 0.8
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
+    battery_only_split: bool = False
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -254,6 +265,11 @@ class EngineSettings:
                     f"engine settings {name}_ramp_from_share and {name}_ramp_to_share must "
                     f"satisfy 0 <= from <= to <= 1, got {lo} and {hi}"
                 )
+        if not isinstance(self.battery_only_split, bool):
+            raise InputError(
+                f"engine setting battery_only_split must be true or false, got "
+                f"{self.battery_only_split!r}"
+            )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
         if not (math.isfinite(self.prior_recent_share) and 0.0 <= self.prior_recent_share <= 1.0):
