@@ -117,3 +117,66 @@ def test_a_file_pyarrow_cannot_decode_is_read_by_the_c_engine(tmp_path: Path) ->
         got = pd.concat([c.frame for c in stream.chunks()], ignore_index=True)
     pd.testing.assert_frame_equal(got, whole.frame)
     assert stream.report.files[0].engine == "c" == whole.report.files[0].engine
+
+
+def test_columnar_chunks_hold_the_same_rows_and_report(tmp_path: Path) -> None:
+    # the batch path's chunks (Arrow, no pandas) are the pandas chunks' rows and counts
+    files = _messy_files(tmp_path)
+    whole = read_telemetry(files)
+    with open_telemetry(files, unit_rows=128, chunk_rows=200) as stream:
+        chunks = list(stream.chunks(columnar=True))
+        report = stream.report
+    assert len(chunks) > 10 and all(isinstance(c.table, pa.Table) for c in chunks)
+    assert sum(len(c) for c in chunks) == len(whole)
+    got = pd.concat([c.to_table().frame for c in chunks], ignore_index=True)
+    pd.testing.assert_frame_equal(got, whole.frame)
+    assert report.to_dict() == whole.report.to_dict()
+
+
+def test_arrow_finalize_counts_duplicates_as_pandas_does() -> None:
+    # exact vs conflicting duplicates, -0.0 == 0.0, NaN == NaN, a row equal to the second
+    # of its group but not to the first, rows without vehicle or time
+    from busenergy.telemetry.readers import _convert, _convert_arrow, _finalize, _finalize_arrow
+
+    rng = np.random.default_rng(4)
+    n = 400
+    cols = {
+        "time": rng.integers(0, 60, n).astype(float),
+        "vehicle_id": np.array([f"b{k}" for k in rng.integers(0, 3, n)], dtype=object),
+        "lat": rng.choice([0.0, -0.0, np.nan, 1.5], n),
+        "lon": rng.choice([2.0, np.nan], n),
+        "speed": rng.choice([1.0, 2.0], n),
+        "route_id": np.array([["A", "B", ""][k] for k in rng.integers(0, 3, n)], dtype=object),
+    }
+    cols["time"][:5] = np.nan
+    cols["vehicle_id"][5:9] = ""
+    frame, _, _ = _convert(cols, n)
+    table, _, _ = _convert_arrow(cols, n)
+    want, want_counts = _finalize(frame)
+    got, got_counts = _finalize_arrow(table)
+    assert got_counts == want_counts
+    assert want_counts["dropped_duplicates"] > 0 and want_counts["conflicting_duplicates"] > 0
+    from busenergy.telemetry.readers import frame_from_arrow
+
+    pd.testing.assert_frame_equal(frame_from_arrow(got), want)
+
+
+def test_the_columnar_stream_imports_no_pandas(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    a = make_day("bus1", n_trips=1, dt=1.0, t0=T0)
+    a.to_parquet(tmp_path / "a.parquet", index=False)
+    a.to_csv(tmp_path / "a.csv", index=False)
+    code = (
+        "import sys\n"
+        "from busenergy.telemetry.arrow_only import arrow_without_pandas\n"
+        "assert arrow_without_pandas()\n"
+        "from busenergy.telemetry.stream import open_telemetry\n"
+        f"with open_telemetry([{str(tmp_path / 'a.parquet')!r}, {str(tmp_path / 'a.csv')!r}])"
+        " as s:\n"
+        "    n = sum(len(c) for c in s.chunks(columnar=True))\n"
+        "print(n, 'pandas' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [str(len(a)), "False"]

@@ -114,7 +114,7 @@ def feed_stream(
     stream = as_stream(data)
     total = max(int(stream.rows), 1)
     done = 0
-    for chunk in stream.chunks():
+    for chunk in stream.chunks(columnar=getattr(fleet, "columnar", False)):
         offset = done
 
         def step(d: int, _t: int, offset: int = offset) -> None:

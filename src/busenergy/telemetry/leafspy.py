@@ -30,11 +30,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -69,6 +71,8 @@ def degrees_minutes(values: Any) -> FloatArray:
 
     Cells that are not two numbers become NaN.
     """
+    import pandas as pd
+
     text = pd.Series(values, dtype=object).fillna("").astype(str).str.strip()
     parts = text.str.split(r"\s+", n=1, expand=True, regex=True)
     if parts.shape[1] < 2:
@@ -111,6 +115,8 @@ def leafspy_columns(table: pd.DataFrame) -> dict[str, Any]:
 
     Returns a dict of column name -> array (text columns as object arrays).
     """
+    import pandas as pd
+
 
     def num(name: str) -> FloatArray:
         if name not in table:
@@ -143,6 +149,8 @@ def leafspy_columns(table: pd.DataFrame) -> dict[str, Any]:
 
 def read_leafspy(path: str | Path) -> dict[str, Any]:
     """Contract columns of a LeafSpy CSV file (see the module docstring)."""
+    import pandas as pd
+
     table = pd.read_csv(
         path,
         usecols=lambda c: c.strip() in LEAFSPY_COLUMNS,
@@ -156,6 +164,8 @@ def read_leafspy(path: str | Path) -> dict[str, Any]:
 
 def convert_leafspy(path: str | Path, out: str | Path) -> int:
     """Write a LeafSpy CSV as a contract telemetry CSV; returns the number of rows."""
+    import pandas as pd
+
     cols = read_leafspy(path)
     frame = pd.DataFrame(cols)
     frame.to_csv(out, index=False)

@@ -32,11 +32,10 @@ import uuid
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
@@ -50,7 +49,9 @@ from busenergy.telemetry.columns import (
     REQUIRED,
     TEXT_COLUMNS,
 )
-from busenergy.telemetry.leafspy import is_leafspy, read_leafspy
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 FloatArray = npt.NDArray[np.float64]
 ObjectArray = npt.NDArray[np.object_]
@@ -229,6 +230,8 @@ class TelemetryTable:
 
     def vehicles(self) -> list[str]:
         """The vehicle ids in the table, sorted."""
+        import pandas as pd
+
         return sorted(pd.unique(self.frame["vehicle_id"]).tolist())
 
     def select(self, mask: Any = None, *, vehicles: Iterable[str] | None = None) -> TelemetryTable:
@@ -292,6 +295,8 @@ class TelemetryTable:
 
         The report sums the tables' reports and adds the duplicates found across tables.
         """
+        import pandas as pd
+
         tables = list(tables)
         if not tables:
             return cls(_empty_frame(), frozenset(), ReadReport())
@@ -319,6 +324,41 @@ class TelemetryTable:
         )
         present = frozenset().union(*(t.present for t in tables))
         return cls(frame, present, report)
+
+
+@dataclass(frozen=True, eq=False)
+class ArrowTelemetry:
+    """A time-ordered chunk of telemetry as a pyarrow Table, for columnar consumers.
+
+    The rows and values of the :class:`TelemetryTable` the same read gives, without a
+    pandas frame (the batch path reads the columns straight into numpy).
+
+    Attributes
+    ----------
+    table : pyarrow.Table
+        Every contract column in contract order (:data:`ARROW_SCHEMA`: float64 numeric
+        columns, string text columns, stripped, missing ``""``); rows sorted stably by time.
+    present : frozenset[str]
+        Contract columns that appeared in at least one input file.
+    report : ReadReport
+        Counts of the read that produced the rows.
+    """
+
+    table: pa.Table
+    present: frozenset[str]
+    report: ReadReport
+
+    def __len__(self) -> int:
+        return int(self.table.num_rows)
+
+    @property
+    def has_drivetrain(self) -> bool:
+        """Whether the drive-train columns (``drive_voltage``, ``drive_current``) were read."""
+        return all(c in self.present for c in DRIVETRAIN)
+
+    def to_table(self) -> TelemetryTable:
+        """The same rows as a :class:`TelemetryTable` (pandas)."""
+        return TelemetryTable(frame_from_arrow(self.table), self.present, self.report)
 
 
 # --------------------------------------------------------------------------- reading
@@ -358,6 +398,8 @@ def read_telemetry(paths: Sequence[str | Path], *, progress: bool = False) -> Te
         No files; a file that is missing, empty, unreadable, of unknown format, or lacks a
         required column.
     """
+    import pandas as pd
+
     if isinstance(paths, str | Path):
         paths = [paths]
     paths = list(paths)
@@ -474,6 +516,8 @@ def _unique_names(names: list[str]) -> list[str]:
 
 
 def _read_csv(path: Path, label: str, gz: bool) -> _Part:
+    from busenergy.telemetry.leafspy import is_leafspy, read_leafspy
+
     names = _read_header(path, label, gz)
     if is_leafspy(names):
         columns = read_leafspy(path)
@@ -539,6 +583,8 @@ def c_engine_options(names: list[str], wanted: list[str]) -> dict[str, Any]:
 def _read_csv_c(
     path: Path, label: str, names: list[str], wanted: list[str], cause: Exception
 ) -> tuple[dict[str, Any], int]:
+    import pandas as pd
+
     try:
         df = pd.read_csv(path, **c_engine_options(names, wanted), low_memory=False)
     except (ValueError, OSError, EOFError, pd.errors.ParserError) as exc:
@@ -605,6 +651,8 @@ def _convert(
     columns: dict[str, Any], n_rows: int
 ) -> tuple[pd.DataFrame, dict[str, int], dict[str, str]]:
     """Columns (arrow or numpy arrays) as the contract frame; unparseable counts, examples."""
+    import pandas as pd
+
     data: dict[str, pd.Series] = {}
     unparseable: dict[str, int] = {}
     examples: dict[str, str] = {}
@@ -627,6 +675,177 @@ def _convert(
     return pd.DataFrame(data, columns=list(NAMES)), unparseable, examples
 
 
+def arrow_numbers(values: Any, dtype: Any = np.float64) -> Any:
+    """A numeric Arrow array (or chunked array) of ``dtype`` as a numpy array, nulls as NaN.
+
+    Read from the Arrow buffers (zero-copy without nulls; read-only then): pyarrow's own
+    ``to_numpy`` goes through its pandas conversion, which imports pandas
+    (:mod:`busenergy.telemetry.arrow_only`).
+    """
+    arr = values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
+    n = len(arr)
+    width = np.dtype(dtype).itemsize
+    if n == 0:
+        return np.zeros(0, dtype=dtype)
+    if arr.type.bit_width != 8 * width:
+        raise TypeError(f"arrow_numbers: {arr.type} is not {np.dtype(dtype)}")
+    validity, data = arr.buffers()[:2]
+    if data is None:  # all null
+        return np.full(n, np.nan)
+    out = np.frombuffer(data, dtype=dtype, count=n, offset=arr.offset * width)
+    if arr.null_count:
+        bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+        out = out.astype(np.float64)
+        out[bits[arr.offset : arr.offset + n] == 0] = np.nan
+    return out
+
+
+def arrow_codes(values: Any) -> tuple[npt.NDArray[np.int64], list[str]]:
+    """A string Arrow column as (codes, distinct values), in order of first appearance
+    (as ``pandas.factorize`` numbers them); nulls must have been filled."""
+    arr = values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
+    enc = pc.dictionary_encode(arr)
+    codes = arrow_numbers(enc.indices, np.int32).astype(np.int64)
+    return codes, [str(v) for v in enc.dictionary.to_pylist()]
+
+
+def _is_empty(values: Any) -> npt.NDArray[np.bool_]:
+    """Per row of a string Arrow column: whether it is ``""``."""
+    codes, uniques = arrow_codes(values)
+    if "" not in uniques:
+        return np.zeros(len(codes), dtype=bool)
+    empty: npt.NDArray[np.bool_] = codes == uniques.index("")
+    return empty
+
+
+def _convert_arrow(
+    columns: dict[str, Any], n_rows: int
+) -> tuple[pa.Table, dict[str, int], dict[str, str]]:
+    """Columns (arrow or numpy arrays) as a contract table (no pandas on the Arrow path).
+
+    The same values as :func:`_convert`: float64 numeric columns, stripped text columns
+    (missing -> ``""``), every contract column in order; unparseable counts, examples.
+    """
+    arrays: list[pa.Array] = []
+    unparseable: dict[str, int] = {}
+    examples: dict[str, str] = {}
+    for name in NAMES:
+        if name not in columns:
+            if name in TEXT_COLUMNS:
+                arrays.append(pa.repeat(pa.scalar("", pa.string()), n_rows))
+            else:
+                arrays.append(pa.array(np.full(n_rows, np.nan)))
+            continue
+        values = columns[name]
+        if name in TEXT_COLUMNS:
+            arrays.append(_text_arrow(values))
+        else:
+            floats, n_bad, example = _to_float(values)
+            arrays.append(pa.array(floats))
+            if n_bad:
+                unparseable[name] = n_bad
+                examples[name] = example
+    return pa.Table.from_arrays(arrays, schema=ARROW_SCHEMA), unparseable, examples
+
+
+def _text_arrow(values: Any) -> pa.Array:
+    """Text cells as an Arrow string array, stripped, missing -> "" (as :func:`_to_text`)."""
+    if isinstance(values, pa.ChunkedArray | pa.Array):
+        if isinstance(values, pa.ChunkedArray):
+            values = values.combine_chunks()
+        if pa.types.is_dictionary(values.type):
+            values = values.cast(values.type.value_type)
+        if not pa.types.is_string(values.type):
+            try:
+                values = values.cast(pa.string())
+            except pa.ArrowException:
+                values = pa.array(
+                    [None if v is None else str(v) for v in values.to_pylist()], pa.string()
+                )
+        out: pa.Array = pc.utf8_trim_whitespace(values).fill_null("")
+        return out
+    return pa.array(_to_text(values), pa.string())
+
+
+#: Arrow schema of a contract table: float64 numeric columns, string text columns.
+ARROW_SCHEMA = pa.schema([(c, pa.string() if c in TEXT_COLUMNS else pa.float64()) for c in NAMES])
+
+
+def _float_keys(values: FloatArray) -> npt.NDArray[np.int64]:
+    """Float64 values as int64 keys equal exactly when pandas' ``duplicated`` finds the
+    values equal (-0.0 == 0.0, every NaN equal to every NaN)."""
+    keys = (values + 0.0).view(np.int64).copy()
+    keys[np.isnan(values)] = np.int64(0x7FF8000000000000)
+    return keys
+
+
+def _finalize_arrow(table: pa.Table) -> tuple[pa.Table, dict[str, int]]:
+    """:func:`_finalize` on a contract Arrow table (no pandas): the same rows, same counts.
+
+    Rows without vehicle or time are dropped, the rest sorted stably by time; of the rows
+    with the same vehicle and time the first is kept, counted as exact duplicates (all
+    values equal to an earlier row's) or conflicting ones.
+    """
+    vid = table.column("vehicle_id")
+    t_all = arrow_numbers(table.column("time"))
+    no_vehicle = _is_empty(vid)
+    bad_time = ~np.isfinite(t_all) & ~no_vehicle
+    keep = ~(no_vehicle | bad_time)
+    idx = np.flatnonzero(keep)
+    idx = idx[np.argsort(t_all[idx], kind="stable")]
+    n_exact = n_conflict = 0
+    n = len(idx)
+    if n > 1:
+        t = t_all[idx]
+        codes = arrow_codes(vid)[0][idx]
+        # rows by (vehicle, time, position): a row equal in both to the one before it is a
+        # duplicate of an earlier row (the first of a run is kept)
+        by_key = np.lexsort((np.arange(n), t, codes))
+        same = (codes[by_key][1:] == codes[by_key][:-1]) & (t[by_key][1:] == t[by_key][:-1])
+        if same.any():
+            dup = np.zeros(n, dtype=bool)
+            dup[by_key[1:][same]] = True
+            involved = np.zeros(n, dtype=bool)
+            involved[by_key[1:][same]] = True
+            involved[by_key[:-1][same]] = True
+            rows = idx[involved]
+            keys = []
+            for name in NAMES:
+                col = table.column(name)
+                if name in TEXT_COLUMNS:
+                    keys.append(arrow_codes(col)[0][rows])
+                else:
+                    keys.append(_float_keys(arrow_numbers(col)[rows]))
+            distinct = len(np.unique(np.column_stack(keys), axis=0))
+            n_exact = int(involved.sum()) - distinct
+            n_conflict = int(dup.sum()) - n_exact
+            idx = idx[~dup]
+    counts = {
+        "dropped_duplicates": n_exact,
+        "conflicting_duplicates": n_conflict,
+        "dropped_no_vehicle": int(no_vehicle.sum()),
+        "dropped_bad_time": int(bad_time.sum()),
+    }
+    if len(idx) == table.num_rows and np.array_equal(idx, np.arange(len(idx))):
+        return table, counts
+    return table.take(pa.array(idx)), counts
+
+
+def frame_from_arrow(table: pa.Table) -> pd.DataFrame:
+    """A contract Arrow table as the contract frame (float64, object columns of ``str``)."""
+    import pandas as pd
+
+    data: dict[str, pd.Series] = {}
+    for name in NAMES:
+        col = table.column(name)
+        if name in TEXT_COLUMNS:
+            text = col.to_numpy(zero_copy_only=False).astype(object)
+            data[name] = pd.Series(text, dtype=object)
+        else:
+            data[name] = pd.Series(np.asarray(col.to_numpy(), dtype=np.float64), dtype=np.float64)
+    return pd.DataFrame(data, columns=list(NAMES))
+
+
 def _to_text(values: Any) -> ObjectArray:
     """Text cells as Python str, stripped, missing -> ""."""
     if isinstance(values, pa.ChunkedArray | pa.Array):
@@ -640,6 +859,8 @@ def _to_text(values: Any) -> ObjectArray:
         values = pc.utf8_trim_whitespace(values).fill_null("")
         out: ObjectArray = values.to_numpy(zero_copy_only=False).astype(object)
         return out
+    import pandas as pd
+
     s = pd.Series(values, dtype=object).fillna("").astype(str).str.strip()
     text: ObjectArray = s.to_numpy(dtype=object)
     return text
@@ -658,19 +879,20 @@ def _to_float(values: Any) -> tuple[FloatArray, int, str]:
             or pa.types.is_null(typ)
             or pa.types.is_decimal(typ)
         ):
-            arr: FloatArray = np.asarray(
-                values.cast(pa.float64()).to_numpy(zero_copy_only=False), dtype=np.float64
-            )
-            return arr, 0, ""
+            return arrow_numbers(values.cast(pa.float64())), 0, ""
         try:
             values = values.cast(pa.string())
         except pa.ArrowException:
             n = len(values) - values.null_count
             return np.full(len(values), np.nan), n, f"<{typ}>"
+        import pandas as pd
+
         text = pd.Series(values.to_numpy(zero_copy_only=False), dtype=object).fillna("")
     elif isinstance(values, np.ndarray) and values.dtype.kind in "fiub":
         return values.astype(np.float64), 0, ""
     else:
+        import pandas as pd
+
         text = pd.Series(values, dtype=object).fillna("")
     num = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
     nan = np.isnan(num)
@@ -685,6 +907,8 @@ def _to_float(values: Any) -> tuple[FloatArray, int, str]:
 
 def _count_reordered(frame: pd.DataFrame) -> int:
     """Rows whose time is below the running maximum of earlier rows of the same vehicle."""
+    import pandas as pd
+
     t = frame["time"]
     ok = np.isfinite(t.to_numpy()) & (frame["vehicle_id"] != "").to_numpy()
     if ok.sum() < 2:
@@ -700,6 +924,8 @@ def _count_reordered(frame: pd.DataFrame) -> int:
 
 
 def _empty_frame() -> pd.DataFrame:
+    import pandas as pd
+
     data = {c: pd.Series([], dtype=object if c in TEXT_COLUMNS else np.float64) for c in NAMES}
     return pd.DataFrame(data, columns=list(NAMES))
 
@@ -779,8 +1005,10 @@ def write_telemetry(frame: pd.DataFrame | TelemetryTable, path: str | Path) -> P
 
 
 __all__ = [
+    "ARROW_SCHEMA",
     "NULL_TOKENS",
     "SUFFIXES",
+    "ArrowTelemetry",
     "FileReport",
     "ReadReport",
     "TelemetryTable",

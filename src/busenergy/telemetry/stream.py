@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
@@ -55,18 +54,22 @@ import pyarrow.parquet as pq
 
 from busenergy.errors import TelemetryError
 from busenergy.telemetry.columns import DRIVETRAIN, NAMES, OPTIONAL, REQUIRED, TEXT_COLUMNS
-from busenergy.telemetry.leafspy import is_leafspy, read_leafspy
 from busenergy.telemetry.readers import (
+    ARROW_SCHEMA,
+    ArrowTelemetry,
     FileReport,
     ReadReport,
     TelemetryTable,
     _check_header,
-    _convert,
-    _finalize,
+    _convert_arrow,
+    _finalize_arrow,
+    _is_empty,
     _read_header,
     _suffix,
     _to_float,
     _unique_names,
+    arrow_codes,
+    arrow_numbers,
     c_engine_options,
 )
 
@@ -81,7 +84,7 @@ _QUARTER_HOUR_S = 900.0
 _SECONDS_PER_DAY = 86400.0
 
 #: Arrow schema of a spilled (converted) CSV file: every contract column.
-_SPILL_SCHEMA = pa.schema([(c, pa.string() if c in TEXT_COLUMNS else pa.float64()) for c in NAMES])
+_SPILL_SCHEMA = ARROW_SCHEMA
 
 ProgressFn = Callable[[int, int], None]
 
@@ -140,15 +143,29 @@ class _File:
 
     def _count_reordered(self, t: np.ndarray, codes: np.ndarray, ids: list[str]) -> None:
         """Rows below the running maximum of earlier rows of the same vehicle in the file."""
+        if len(t) == 0:
+            return
         uniq, local = np.unique(codes, return_inverse=True)
         names = [ids[int(c)] for c in uniq]
         prior = np.array([self._last.get(v, -math.inf) for v in names])
-        s = pd.Series(t)
-        running = np.maximum(s.groupby(local, sort=False).cummax().to_numpy(), prior[local])
-        previous = pd.Series(running).groupby(local, sort=False).shift(1).to_numpy()
-        previous = np.where(np.isnan(previous), prior[local], previous)
-        self.reordered += int((t < previous).sum())
-        top = pd.Series(running).groupby(local, sort=True).max().to_numpy()
+        order = np.argsort(local, kind="stable")  # each vehicle's rows together, in order
+        g = local[order]
+        ts = t[order]
+        # a row is out of order when below the vehicle's time before the unit (``prior``)
+        # or below an earlier row's: the running maximum of the time ranks per vehicle,
+        # one np.maximum.accumulate over keys that put each vehicle above the one before
+        _, rank = np.unique(ts, return_inverse=True)
+        span = np.int64(len(ts) + 1)
+        key = g.astype(np.int64) * span + rank.astype(np.int64) + 1
+        run = np.maximum.accumulate(key)
+        first = np.ones(len(ts), dtype=bool)
+        first[1:] = g[1:] != g[:-1]
+        before = np.empty_like(run)
+        before[0] = 0
+        before[1:] = run[:-1]
+        before_rank = np.where(first, -1, before - g.astype(np.int64) * span - 1)
+        self.reordered += int(((ts < prior[g]) | (rank < before_rank)).sum())
+        top = np.maximum(prior, np.maximum.reduceat(ts, np.flatnonzero(first)))
         for v, m in zip(names, top.tolist(), strict=True):
             self._last[v] = m
 
@@ -209,10 +226,7 @@ def _vehicle_codes(column: Any) -> tuple[np.ndarray, list[str]]:
             col = col.cast(pa.string())
         except pa.ArrowException:
             col = pa.array([None if v is None else str(v) for v in col.to_pylist()], pa.string())
-    col = pc.utf8_trim_whitespace(col).fill_null("")
-    enc = col.dictionary_encode()
-    codes = np.asarray(enc.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
-    return codes, [str(v) for v in enc.dictionary.to_pylist()]
+    return arrow_codes(pc.utf8_trim_whitespace(col).fill_null(""))
 
 
 # --------------------------------------------------------------------------- opening
@@ -287,13 +301,11 @@ class _Spill:
     def add(self, columns: dict[str, Any], n_rows: int) -> None:
         if n_rows == 0:
             return
-        frame, bad, examples = _convert(columns, n_rows)
+        table, bad, examples = _convert_arrow(columns, n_rows)
         self.f.add_unparseable(bad, examples)
         self.f.rows += n_rows
-        times = frame["time"].to_numpy()
-        codes, ids = pd.factorize(frame["vehicle_id"])
-        ids_list = [str(v) for v in ids]
-        table = pa.Table.from_pandas(frame, schema=_SPILL_SCHEMA, preserve_index=False)
+        times = arrow_numbers(table.column("time"))
+        codes, ids_list = _vehicle_codes(table.column("vehicle_id"))
         for first in range(0, n_rows, self.unit_rows):  # one row group per unit
             stop = min(first + self.unit_rows, n_rows)
             self.f.scan(self.rg, 0, times[first:stop], codes[first:stop], ids_list)
@@ -315,6 +327,8 @@ def _open_csv(
     unit_rows: int,
     on_bytes: Callable[[int], None] | None,
 ) -> _File:
+    from busenergy.telemetry.leafspy import is_leafspy, read_leafspy
+
     names = _read_header(path, label, gz)
     spill_path = spill_dir / f"{index:05d}.parquet"
     if is_leafspy(names):
@@ -404,6 +418,8 @@ def _spill_c(
     path: Path, label: str, names: list[str], wanted: list[str], spill: _Spill, cause: Exception
 ) -> None:
     """Parse a CSV file pyarrow cannot decode with the pandas C engine, block by block."""
+    import pandas as pd
+
     try:
         reader = pd.read_csv(path, **c_engine_options(names, wanted), chunksize=UNIT_ROWS)
         with reader:
@@ -482,6 +498,8 @@ def open_telemetry(
         raise ValueError(f"unit_rows and chunk_rows must be >= 1, got {unit_rows}, {chunk_rows}")
     suffixes = [_check_file(Path(p), str(p)) for p in paths]
     # headers first: a bad file fails before the (long) parse of the others
+    from busenergy.telemetry.leafspy import is_leafspy
+
     for p, suffix in zip(paths, suffixes, strict=True):
         if suffix == ".parquet":
             continue
@@ -668,11 +686,14 @@ class TelemetryStream:
             yield first, part
             first += part.num_rows
 
-    def chunks(self) -> Iterator[TelemetryTable]:
+    def chunks(self, columnar: bool = False) -> Iterator[Any]:
         """The rows of all files (in the window), in time order, as successive chunks.
 
         Each chunk is every row of a time window [previous end, end); the report of the
-        pass is in :attr:`report` when the iteration is complete.
+        pass is in :attr:`report` when the iteration is complete. A chunk is a
+        :class:`TelemetryTable`, or with ``columnar`` an
+        :class:`~busenergy.telemetry.readers.ArrowTelemetry` of the same rows (read through
+        Arrow into numpy, no pandas: the batch path).
         """
         files = self._files
         lo, hi = self.window
@@ -689,7 +710,7 @@ class TelemetryStream:
         readers: dict[tuple[int, int], Iterator[tuple[int, pa.Table]]] = {}
         loaded: dict[tuple[int, int], int] = {}  # (file, rg) -> rows of the group loaded
         handles: dict[int, pq.ParquetFile] = {}
-        pending: list[tuple[tuple[int, int, int], pd.DataFrame, np.ndarray]] = []
+        pending: list[tuple[tuple[int, int, int], pa.Table, np.ndarray]] = []
         counts = {
             "rows_read": 0,
             "rows_kept": 0,
@@ -712,15 +733,14 @@ class TelemetryStream:
             for start, part in readers[key]:
                 loaded[key] = start + part.num_rows
                 columns = {c: part.column(c) for c in f.wanted}
-                frame, n_bad, examples = _convert(columns, part.num_rows)
+                data, n_bad, examples = _convert_arrow(columns, part.num_rows)
                 if n_bad and not f.converted:
                     counts_f, ex_f = bad.setdefault(fi, ({}, {}))
                     for c, n in n_bad.items():
                         counts_f[c] = counts_f.get(c, 0) + n
                         ex_f.setdefault(c, examples[c])
-                vid = frame["vehicle_id"].to_numpy()
-                t = frame["time"].to_numpy()
-                no_vehicle = vid == ""
+                t = arrow_numbers(data.column("time"))
+                no_vehicle = _is_empty(data.column("vehicle_id"))
                 bad_time = ~np.isfinite(t) & ~no_vehicle
                 in_window = (t >= lo) & (t < hi)
                 # a view counts the rows of its window (a row without a time: no window's)
@@ -729,13 +749,12 @@ class TelemetryStream:
                 counts["dropped_no_vehicle"] += int((no_vehicle & counted).sum())
                 counts["dropped_bad_time"] += int((bad_time & counted).sum())
                 keep = ~(no_vehicle | bad_time) & in_window
-                if not keep.all():
-                    frame = frame.loc[keep]
-                    t = t[keep]
-                if len(frame):
-                    order = np.argsort(t, kind="stable")
-                    frame = frame.iloc[order].reset_index(drop=True)
-                    pending.append(((fi, rg, start), frame, t[order]))
+                idx = np.flatnonzero(keep)
+                if len(idx):
+                    idx = idx[np.argsort(t[idx], kind="stable")]
+                    if len(idx) < len(t) or np.any(idx[1:] < idx[:-1]):
+                        data = data.take(pa.array(idx))
+                    pending.append(((fi, rg, start), data, t[idx]))
                 done = start + part.num_rows >= group_rows[key]
                 if done:
                     readers.pop(key, None)  # frees the group's read buffers
@@ -755,24 +774,27 @@ class TelemetryStream:
         def ready(h: float) -> int:
             return sum(int(np.searchsorted(t, h, side="left")) for _, _, t in pending)
 
-        def emit(h: float) -> TelemetryTable:
+        def emit(h: float) -> Any:
             pending.sort(key=lambda p: p[0])
-            heads: list[pd.DataFrame] = []
-            rest: list[tuple[tuple[int, int, int], pd.DataFrame, np.ndarray]] = []
-            for key, frame, t in pending:
+            heads: list[pa.Table] = []
+            rest: list[tuple[tuple[int, int, int], pa.Table, np.ndarray]] = []
+            for key, data, t in pending:
                 k = int(np.searchsorted(t, h, side="left"))
                 if k:
-                    heads.append(frame.iloc[:k])
+                    heads.append(data.slice(0, k))
                 if k < len(t):
-                    rest.append((key, frame.iloc[k:].reset_index(drop=True), t[k:]))
+                    rest.append((key, data.slice(k), t[k:]))
             pending[:] = rest
-            frame = pd.concat(heads, ignore_index=True) if len(heads) > 1 else heads[0]
-            frame, found = _finalize(frame.reset_index(drop=True))
+            data = pa.concat_tables(heads) if len(heads) > 1 else heads[0]
+            data, found = _finalize_arrow(data)
             counts["dropped_duplicates"] += found["dropped_duplicates"]
             counts["conflicting_duplicates"] += found["conflicting_duplicates"]
-            counts["rows_kept"] += len(frame)
+            counts["rows_kept"] += data.num_rows
+            chunk = ArrowTelemetry(data, self.present, ReadReport(rows_kept=data.num_rows))
+            out = chunk if columnar else chunk.to_table()
+            del data, chunk, heads
             pa.default_memory_pool().release_unused()  # Arrow's pool keeps what it freed
-            return TelemetryTable(frame, self.present, ReadReport(rows_kept=len(frame)))
+            return out
 
         try:
             while True:
@@ -835,8 +857,8 @@ class TableStream:
         """Rows of the table [1]."""
         return len(self.table)
 
-    def chunks(self) -> Iterator[TelemetryTable]:
-        """The table itself."""
+    def chunks(self, columnar: bool = False) -> Iterator[TelemetryTable]:
+        """The table itself (also for ``columnar``: the batch path reads a frame too)."""
         yield self.table
 
 

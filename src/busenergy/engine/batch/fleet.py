@@ -49,7 +49,7 @@ from busenergy.routes.config import RouteSet
 from busenergy.telemetry.cleaning import CleaningCounters
 
 if TYPE_CHECKING:
-    from busenergy.telemetry.readers import TelemetryTable
+    from busenergy.telemetry.readers import ArrowTelemetry, TelemetryTable
 
 J_PER_KWH = 3.6e6
 #: Rows handled per window of a chunk: bounds the output buffers (17 float64 + 3 int64
@@ -213,6 +213,9 @@ class BatchFleet:
         Called with each completed trip's record (profile building).
     """
 
+    #: ``feed`` takes Arrow chunks (streams hand it ``chunks(columnar=True)``).
+    columnar = True
+
     def __init__(
         self,
         routes: RouteSet,
@@ -276,12 +279,16 @@ class BatchFleet:
 
     # ------------------------------------------------------------------ inputs
     def _route_codes(self, route_ids: Any) -> np.ndarray:
+        """A frame's route_id column as route codes (pandas: the frame path)."""
         import pandas as pd
 
         # factorize first, then clean the few distinct values (as Fleet does per row:
         # missing -> "", everything as str)
         codes, raw = pd.factorize(route_ids, sort=False, use_na_sentinel=False)
-        uniques = ["" if pd.isna(u) else str(u) for u in raw]
+        return self._codes_of(codes, ["" if pd.isna(u) else str(u) for u in raw])
+
+    def _codes_of(self, codes: np.ndarray, uniques: list[str]) -> np.ndarray:
+        """Route codes of rows given as ``codes`` into their distinct ``uniques`` ids."""
         new = [u for u in dict.fromkeys(uniques) if u not in self._codes]
         if new:
             rows = []
@@ -310,23 +317,32 @@ class BatchFleet:
 
     def feed(
         self,
-        table: TelemetryTable,
+        table: TelemetryTable | ArrowTelemetry,
         on_batch: Callable[[pa.RecordBatch], None] | None = None,
         progress: Callable[[int, int], None] | None = None,
         window_rows: int = WINDOW_ROWS,
     ) -> None:
         """One time-ordered chunk of telemetry (all vehicles) through the kernel.
 
+        ``table`` is a :class:`TelemetryTable` or, read without pandas, an
+        :class:`~busenergy.telemetry.readers.ArrowTelemetry` (:attr:`columnar`).
+
         Predictions go to ``on_batch`` as ``pyarrow.RecordBatch`` es (PREDICTION_SCHEMA,
         row order), one per window of ``window_rows`` rows that produced any;
         ``progress(done, total)`` after each window, counting rows of this chunk. Call
         :meth:`finish` after the last chunk.
         """
-        frame = table.frame
-        total = len(frame)
+        arrow: pa.Table | None = getattr(table, "table", None)  # an ArrowTelemetry chunk
+        frame: Any = getattr(table, "frame", None)
+        total = len(table)
         for start in range(0, total, window_rows):
-            part = frame.iloc[start : start + window_rows]
-            batch = self._window(part, self._done + start)
+            if arrow is not None:
+                vcodes, vids, cols, rcode = self._arrow_inputs(arrow.slice(start, window_rows))
+            else:
+                vcodes, vids, cols, rcode = self._frame_inputs(
+                    frame.iloc[start : start + window_rows]
+                )
+            batch = self._window(vcodes, vids, cols, rcode, self._done + start)
             if batch is not None and on_batch is not None:
                 on_batch(batch)
             if progress is not None:
@@ -335,17 +351,43 @@ class BatchFleet:
         if progress is not None and total == 0:
             progress(0, 0)
 
-    def _window(self, part: Any, row0: int) -> pa.RecordBatch | None:
-        n = len(part)
-        if n == 0:
-            return None
+    def _frame_inputs(self, part: Any) -> tuple[np.ndarray, list[str], list[np.ndarray], Any]:
+        """A frame window's vehicle codes and ids, step columns and route codes."""
         import pandas as pd
 
+        if len(part) == 0:
+            return np.zeros(0, dtype=np.int64), [], [], np.zeros(0, dtype=np.int64)
         vcodes, raw_ids = pd.factorize(part["vehicle_id"], sort=False, use_na_sentinel=False)
         vids = [str(v) for v in raw_ids]
         if len(set(vids)) < len(vids):  # distinct raw values with one text: merge them
             vcodes, vids_index = pd.factorize(np.asarray(vids, dtype=object)[vcodes], sort=False)
             vids = [str(v) for v in vids_index]
+        cols = [part[c].to_numpy(dtype=np.float64, na_value=np.nan) for c in STEP_COLUMNS]
+        return vcodes, vids, cols, self._route_codes(part["route_id"])
+
+    def _arrow_inputs(
+        self, part: pa.Table
+    ) -> tuple[np.ndarray, list[str], list[np.ndarray], np.ndarray]:
+        """An Arrow window's inputs as :meth:`_frame_inputs` (codes in order of first
+        appearance, as pandas.factorize numbers them), straight from Arrow into numpy."""
+        if part.num_rows == 0:
+            return np.zeros(0, dtype=np.int64), [], [], np.zeros(0, dtype=np.int64)
+
+        from busenergy.telemetry.readers import arrow_codes, arrow_numbers
+
+        vcodes, vids = arrow_codes(part.column("vehicle_id"))
+        # copies: the kernel takes writable arrays (read-only ones are another signature)
+        cols = [np.array(arrow_numbers(part.column(c))) for c in STEP_COLUMNS]
+        rcodes, rids = arrow_codes(part.column("route_id"))
+        return vcodes, vids, cols, self._codes_of(rcodes, rids)
+
+    def _window(
+        self, vcodes: np.ndarray, vids: list[str], cols: list[np.ndarray], rcode: np.ndarray,
+        row0: int,
+    ) -> pa.RecordBatch | None:  # fmt: skip
+        n = len(vcodes)
+        if n == 0:
+            return None
         vehicles = []
         for vid in vids:
             veh = self._vehicles.get(vid)
@@ -353,8 +395,6 @@ class BatchFleet:
                 veh = _Vehicle(vid, len(self.routes.routes), self.has_drivetrain)
                 self._vehicles[vid] = veh
             vehicles.append(veh)
-        cols = [part[c].to_numpy(dtype=np.float64, na_value=np.nan) for c in STEP_COLUMNS]
-        rcode = self._route_codes(part["route_id"])
         rows = np.arange(n, dtype=np.int64) + row0
         if len(vids) > 1:  # each vehicle's rows together, in their time order
             order = np.argsort(vcodes, kind="stable")
