@@ -89,3 +89,46 @@ def test_background_write_error_is_raised_and_leaves_no_file(tmp_path, monkeypat
             for _ in range(5):  # the error surfaces in a later write or on exit
                 w.write([row(1.0)])
     assert not path.exists() and not (tmp_path / "pred.csv.tmp").exists()
+
+
+def test_trips_csv_has_the_bytes_pandas_wrote(tmp_path):
+    # the trips CSV is written without pandas; its bytes are those of DataFrame.to_csv
+    import math
+
+    import pandas as pd
+
+    from busenergy.output import TripsCsvWriter
+    from busenergy.records import TripSummary
+
+    odd = [1e16, 1e-7, 0.1, -0.0, math.inf, math.nan, 5e-324, 1.2345678901234568e17, 19000]
+    trips = [
+        TripSummary(
+            vehicle_id=f"bus,{k}" if k % 3 == 0 else f"bus{k}",
+            route_id='R "1"' if k == 4 else "R1",
+            trip=f"R1-bus-{k:06d}",
+            start_time=1.7e9 + k,
+            end_time=1.7e9 + k + 0.1 * k,
+            distance_m=odd[k % len(odd)],
+            measured_kwh=odd[(k + 1) % len(odd)],
+            normative_kwh=odd[(k + 2) % len(odd)],
+            final_projected_kwh=math.nan,
+            profile="base",
+            status="complete",
+            flags="" if k % 2 else "a;b",
+            n_samples=k,
+            mass_kg=odd[(k + 3) % len(odd)],
+        )
+        for k in range(12)
+    ]
+    path = tmp_path / "trips.csv"
+    with TripsCsvWriter(path) as w:
+        w.write(trips[:5])
+        w.write([])
+        w.write(trips[5:])
+    frame = pd.DataFrame([t.to_dict() for t in trips])[TripsCsvWriter.columns()]
+    assert path.read_bytes() == frame.to_csv(index=False).encode()
+    empty = tmp_path / "none.csv"
+    with TripsCsvWriter(empty):
+        pass
+    want = pd.DataFrame(columns=TripsCsvWriter.columns()).to_csv(index=False)
+    assert empty.read_bytes() == want.encode()

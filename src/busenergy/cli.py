@@ -505,13 +505,18 @@ def replay_cmd(
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
-        if engine == "batch":  # numba's start-up overlaps the imports, store and reading
+        if engine == "batch":
+            # Arrow in, Arrow out: pyarrow need not import pandas (0.4-0.9 s of CPU)
+            from busenergy.telemetry.arrow_only import arrow_without_pandas
+
+            arrow_without_pandas()
+            # numba's start-up overlaps the imports, store and reading
             from busenergy.engine.batch import warm_up_in_background
 
             warm_up_in_background()
-        from busenergy.engine import EngineSettings, replay
+        from busenergy.engine import EngineSettings
         from busenergy.engine.learning import ALREADY_STORED
-        from busenergy.engine.replay import trips_frame
+        from busenergy.engine.replay import run_replay
         from busenergy.output import TripsCsvWriter, prediction_writer
         from busenergy.routes import load_routes
         from busenergy.store import open_store
@@ -534,28 +539,24 @@ def replay_cmd(
             ):
                 bar, update = _progress("replay")
                 with bar:
-                    result = replay(
+                    counters, problems = run_replay(
                         source,
                         route_set,
                         st,
                         settings,
                         progress=update,
                         on_rows=writer.write,
-                        keep_predictions=False,
                         on_trips=trip_rows.write,
-                        keep_trips=False,
                         engine=engine,
                     )
             _print_read_report(source)
         n_rows = writer.rows
-        for problem in result.problems:
+        for problem in problems:
             err.print(f"  warning: {problem}", markup=False, highlight=False)
-        _print_trips(trips_frame(list(trip_rows.last)), trip_rows.count)
-        flagged = {
-            k: v for k, v in result.counters.items() if v and k not in ("samples", "accepted")
-        }
+        _print_trips(list(trip_rows.last), trip_rows.count)
+        flagged = {k: v for k, v in counters.items() if v and k not in ("samples", "accepted")}
         out.print(
-            f"{result.counters.get('samples', 0):,} samples, {n_rows:,} prediction rows, "
+            f"{counters.get('samples', 0):,} samples, {n_rows:,} prediction rows, "
             f"{trip_rows.count} trips -> {out_path}"
         )
         if flagged:
@@ -575,9 +576,9 @@ def _print_skipped(trips: Any, store: str) -> None:
     )
 
 
-def _print_trips(trips: Any, total: int | None = None, limit: int = 20) -> None:
-    """The last ``limit`` trips of ``trips``; ``total`` trips in all (default: all given)."""
-    if trips.empty:
+def _print_trips(trips: list[Any], total: int | None = None, limit: int = 20) -> None:
+    """The last ``limit`` of ``trips`` (TripSummary); ``total`` trips in all (default: all)."""
+    if not trips:
         out.print("no trips detected")
         return
     table = Table(title=f"trips ({len(trips) if total is None else total})")
@@ -594,7 +595,7 @@ def _print_trips(trips: Any, total: int | None = None, limit: int = 20) -> None:
         "flags",
     ):
         table.add_column(col)
-    for row in trips.tail(limit).itertuples():
+    for row in trips[-limit:]:
         table.add_row(
             row.vehicle_id,
             row.route_id,

@@ -209,6 +209,12 @@ def prediction_writer(path: Path, background: bool = False) -> _PredictionWriter
     return PredictionCsvWriter(path, background)
 
 
+#: Per TripSummary field: ``float``, ``int`` or ``str`` (how the trips CSV writes it).
+_TRIP_FIELD_KINDS = {
+    name: str(f.type) for name, f in TripSummary.__dataclass_fields__.items()
+}
+
+
 class TripsCsvWriter:
     """The trips CSV written as trips end; keeps the count, the last trips and the skips.
 
@@ -260,13 +266,35 @@ class TripsCsvWriter:
                 self.skipped_last_s = max(self.skipped_last_s, t.start_time)
         if self.tmp is None:
             return
-        import pandas as pd
+        if self._fh is None:
+            self._open_file()
+        cells = self._cells
+        self._writer.writerows([cells(t) for t in trips])
 
-        frame = pd.DataFrame([t.to_dict() for t in trips])[self.columns()]
-        first = self._fh is None
-        if first:
-            self._fh = self.tmp.open("w", newline="")
-        frame.to_csv(self._fh, index=False, header=first)
+    def _open_file(self) -> None:
+        import csv
+
+        assert self.tmp is not None
+        self._fh = self.tmp.open("w", newline="")
+        # pandas.DataFrame.to_csv's dialect (minimal quoting, "\n"): the bytes it wrote
+        self._writer = csv.writer(self._fh, lineterminator="\n")
+        self._writer.writerow(self.columns())
+
+    @classmethod
+    def _cells(cls, trip: TripSummary) -> list[str]:
+        """A trip's CSV cells as pandas wrote them: floats by repr (NaN empty), ints, text."""
+        out = []
+        for name in cls.columns():
+            value = getattr(trip, name)
+            kind = _TRIP_FIELD_KINDS[name]
+            if kind == "float":
+                f = float(value)
+                out.append("" if f != f else repr(f))
+            elif kind == "int":
+                out.append(str(int(value)))
+            else:
+                out.append(str(value))
+        return out
 
     def __exit__(
         self,
@@ -282,9 +310,6 @@ class TripsCsvWriter:
             self.tmp.unlink(missing_ok=True)
             return
         if self._fh is None:
-            import pandas as pd
-
-            self._fh = self.tmp.open("w", newline="")
-            pd.DataFrame(columns=self.columns()).to_csv(self._fh, index=False)
+            self._open_file()
         self._fh.close()
         self.tmp.replace(self.path)

@@ -392,6 +392,46 @@ def test_console_script_runs_replay(logs: Logs, store: Path, tmp_path: Path):
     assert bad.stderr.startswith("busenergy: error: telemetry file ")
 
 
+_IMPORTS_OF_REPLAY = """
+import sys
+from busenergy.cli import main
+sys.argv = ["busenergy", *sys.argv[1:]]
+try:
+    main()
+except SystemExit as exc:
+    assert not exc.code, exc.code
+heavy = ("pandas", "matplotlib", "fastapi", "uvicorn", "nats", "aiomqtt", "scipy.linalg",
+         "busenergy.service.run", "busenergy.evaluate")
+print("IMPORTED", *sorted(m for m in (*heavy, "numba") if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize("data", ["day3", "day3_parquet"])
+def test_batch_replay_imports_only_what_it_needs(
+    logs: Logs, store: Path, tmp_path: Path, data: str
+):
+    """``replay`` on the batch kernel reads Parquet/CSV through Arrow into numpy and
+    writes through Arrow: no pandas, plots or service stack (issue 7 point 6); the files
+    and the read report are byte for byte those of the per-sample engine."""
+    outputs = {}
+    for engine in ("batch", "sample"):
+        copy = tmp_path / f"{engine}.sqlite"
+        shutil.copyfile(store, copy)
+        pred, trips = tmp_path / f"{engine}.csv", tmp_path / f"{engine}-trips.csv"
+        done = subprocess.run(
+            [sys.executable, "-c", _IMPORTS_OF_REPLAY, "replay", "--routes", logs.routes,
+             "--store", copy, "--out", pred, "--trips", trips, "--engine", engine,
+             getattr(logs, data)],
+            capture_output=True, text=True, timeout=300, check=False,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        imported = done.stdout.splitlines()[-1].split()[1:]
+        outputs[engine] = (pred.read_bytes(), trips.read_bytes(), done.stderr)
+        if engine == "batch":
+            assert imported == ["numba"]
+    assert outputs["batch"] == outputs["sample"]
+
+
 @pytest.mark.parametrize("estimator", ["rls", "nlms", "lms"])
 def test_replay_with_other_estimators(logs: Logs, store: Path, tmp_path: Path, estimator: str):
     _, pred, trips = replay(logs, store, tmp_path, extra=("--estimator", estimator))

@@ -113,3 +113,81 @@ def test_update_lost_with_the_process_is_made_on_replay(
     # seen a third time, nothing changes: the update is not made twice
     replay(table_from_frame(day), routes, store, settings, engine=engine)
     assert _state(inner) == expected
+
+
+_KILLED_CHILD = """
+import os, sys
+sys.path.insert(0, {root!r})
+from busenergy.engine import EngineSettings
+from busenergy.engine.replay import run_replay
+from busenergy.store import open_store
+from busenergy.telemetry.stream import open_telemetry
+from tests.synth import route_set
+
+class Die:
+    def __init__(self, inner):
+        self.inner, self.calls = inner, 0
+    def save_updated_profile(self, profile, consumed):
+        self.calls += 1
+        if self.calls == {crash_at}:
+            os._exit(3)  # SIGKILL-like: no commit, no clean-up
+        self.inner.save_updated_profile(profile, consumed)
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+with open_store({store!r}) as st, open_telemetry([{data!r}], chunk_rows=1500) as src:
+    run_replay(src, route_set(), Die(st), EngineSettings(), engine={engine!r},
+               commit_every_s={every!r})
+"""
+
+
+@pytest.mark.parametrize("engine", ["sample", "batch"])
+@pytest.mark.parametrize("every", [0.0, 3600.0])
+def test_a_killed_batched_replay_loses_whole_trips_and_the_rerun_makes_them(
+    day: pd.DataFrame, tmp_path: Path, engine: str, every: float
+) -> None:
+    # the replay's writes are held in transactions (Store.batched): a process killed in
+    # a profile update loses that trip with its update (and whatever else was not yet
+    # committed), never the update alone; replayed again, the store is as without the kill
+    import subprocess
+    import sys
+
+    from busenergy.engine.replay import run_replay
+    from busenergy.telemetry.stream import open_telemetry
+
+    routes = route_set()
+    data = tmp_path / "day.parquet"
+    day.to_parquet(data, index=False)
+    stores = {}
+    for name in ("clean", "killed"):
+        st = open_store(str(tmp_path / f"{name}.sqlite"))
+        for rid in ("T-A", "T-B"):
+            build_profile(table_from_frame(day), routes, rid, st)
+        stores[name] = st
+    with open_telemetry([data], chunk_rows=1500) as src:
+        run_replay(src, routes, stores["clean"], EngineSettings(), engine=engine)
+    expected = _state(stores["clean"])
+    root = str(Path(__file__).resolve().parents[2])
+    code = _KILLED_CHILD.format(
+        root=root, crash_at=2, store=str(tmp_path / "killed.sqlite"), data=str(data),
+        engine=engine, every=every,
+    )  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 3, done.stderr
+    killed = stores["killed"]
+    kept = killed.list_trips()
+    assert len(kept) < len(stores["clean"].list_trips())
+    if every > 100:  # nothing was committed before the kill
+        assert kept == []
+    # no trip of the killed run is stored without the update it caused
+    assert _state(killed)[1] == {r: sum(1 for _ in killed.pending_trip_profiles(r))
+                                 for r in ("T-A", "T-B")}  # fmt: skip
+    assert all(n < 2 for n in _state(killed)[1].values())
+    with open_telemetry([data], chunk_rows=1500) as src:
+        ended: list[Any] = []
+        run_replay(src, routes, killed, EngineSettings(), engine=engine, on_trips=ended.extend)
+    assert _state(killed) == expected
+    redone = [t for t in ended if "already_stored" in t.flags and "profile_updated" in t.flags]
+    assert redone == []  # the kill lost no update of a stored trip
+    for st in stores.values():
+        st.close()

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
-import pandas as pd
 
 from busenergy.engine.fleet import STEP_COLUMNS, Fleet, iter_samples
 from busenergy.engine.settings import EngineSettings
@@ -31,6 +30,8 @@ from busenergy.routes.config import RouteSet
 from busenergy.telemetry import TelemetryTable
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from busenergy.telemetry.stream import TableStream, TelemetryStream
 
 #: What the replay and the profile build read: a whole table or a stream of chunks.
@@ -45,6 +46,7 @@ __all__ = [
     "iter_samples",
     "feed_stream",
     "replay",
+    "run_replay",
     "trips_frame",
 ]
 
@@ -73,6 +75,8 @@ class ReplayResult:
 
 def trips_frame(trips: list[TripSummary]) -> pd.DataFrame:
     """Trip summaries as a frame with the contract's columns first."""
+    import pandas as pd
+
     if not trips:
         cols = list(TRIPS_COLUMNS) + [
             f for f in TripSummary.__dataclass_fields__ if f not in TRIPS_COLUMNS
@@ -89,6 +93,7 @@ def feed_stream(
     on_batch: Callable[[Any], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
     on_trips: Callable[[list[TripSummary]], None] | None = None,
+    after_chunk: Callable[[], None] | None = None,
 ) -> None:
     """Feed a table or stream chunk by chunk through ``fleet``, then end the stream.
 
@@ -108,6 +113,8 @@ def feed_stream(
         Called as progress(done_samples, total_samples), total over the whole stream.
     on_trips : callable, optional
         Handed the trips completed so far, in order of their end.
+    after_chunk : callable, optional
+        Called after each chunk (its trips handed on): where a store may commit.
     """
     from busenergy.telemetry.stream import as_stream
 
@@ -127,6 +134,8 @@ def feed_stream(
             trips = fleet.drain_trips()
             if trips:
                 on_trips(trips)
+        if after_chunk is not None:
+            after_chunk()
     fleet.finish()
     if on_trips is not None:
         trips = fleet.drain_trips()
@@ -179,6 +188,49 @@ def replay(
         handed out as RecordBatches). Settings the kernel cannot run fall back to ``sample``,
         said in ``problems``.
     """
+    rows: list[Any] = []
+    trips: list[TripSummary] = []
+
+    def handle(batch: Any) -> None:
+        if on_rows is not None:
+            on_rows(batch)
+        if keep_predictions:
+            rows.append(batch)
+
+    def ended(batch: list[TripSummary]) -> None:
+        if on_trips is not None:
+            on_trips(batch)
+        if keep_trips:
+            trips.extend(batch)
+
+    counters, problems = run_replay(
+        table, routes, store, settings, progress, on_rows=handle, on_trips=ended, engine=engine
+    )
+    if keep_trips:
+        trips.sort(key=lambda s: s.end_time)  # as one drain at the end sorts them
+    return ReplayResult(_predictions_frame(rows), trips_frame(trips), counters, problems)
+
+
+def run_replay(
+    table: Telemetry,
+    routes: RouteSet,
+    store: ProfileStore,
+    settings: EngineSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    on_rows: Callable[[Any], None] | None = None,
+    on_trips: Callable[[list[TripSummary]], None] | None = None,
+    engine: str = "sample",
+    commit_every_s: float | None = None,
+) -> tuple[dict[str, int], list[str]]:
+    """:func:`replay` without result frames (no pandas): returns (counters, problems).
+
+    The predictions go to ``on_rows`` and the trips to ``on_trips`` only. A store with
+    ``batched`` (the SQL store) takes the writes of the replay in transactions of at most
+    ``commit_every_s`` seconds (default :data:`COMMIT_EVERY_S`), committed between chunks:
+    each trip with the trip profile and profile update it causes is in one of them, all
+    or nothing, and a trip id allocated in a transaction lost with the process is never
+    seen outside it.
+    """
     settings = settings or EngineSettings()
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
@@ -196,30 +248,22 @@ def replay(
             )
     if notice or engine == "sample":
         fleet = Fleet(routes, store, settings, table.has_drivetrain)
-    rows: list[Any] = []
-    trips: list[TripSummary] = []
+    batched = getattr(store, "batched", None)
+    if batched is None:
+        feed_stream(table, fleet, on_batch=on_rows, progress=progress, on_trips=on_trips)
+    else:
+        every = COMMIT_EVERY_S if commit_every_s is None else commit_every_s
+        with batched(every) as batch:
+            feed_stream(
+                table, fleet, on_batch=on_rows, progress=progress, on_trips=on_trips,
+                after_chunk=batch.commit_if_due,
+            )  # fmt: skip
+    return fleet.counters(), list(fleet.profiles.problems) + ([notice] if notice else [])
 
-    def handle(batch: Any) -> None:
-        if on_rows is not None:
-            on_rows(batch)
-        if keep_predictions:
-            rows.append(batch)
 
-    def ended(batch: list[TripSummary]) -> None:
-        if on_trips is not None:
-            on_trips(batch)
-        if keep_trips:
-            trips.extend(batch)
-
-    feed_stream(table, fleet, on_batch=handle, progress=progress, on_trips=ended)
-    if keep_trips:
-        trips.sort(key=lambda s: s.end_time)  # as one drain at the end sorts them
-    return ReplayResult(
-        _predictions_frame(rows),
-        trips_frame(trips),
-        fleet.counters(),
-        list(fleet.profiles.problems) + ([notice] if notice else []),
-    )
+#: How long the replay's store writes are held in one transaction at most [s] (other
+#: writers of a SQLite store wait meanwhile; a process killed loses at most this much).
+COMMIT_EVERY_S = 1.0
 
 
 #: The engines :func:`replay` can run.
@@ -228,6 +272,8 @@ ENGINES = ("batch", "sample")
 
 def _predictions_frame(batches: list[Any]) -> pd.DataFrame:
     """Batches of prediction tuples (or RecordBatches) as one frame of PREDICTION_COLUMNS."""
+    import pandas as pd
+
     if any(not isinstance(b, list | tuple) for b in batches):
         import pyarrow as pa
 

@@ -2,12 +2,16 @@
 
 :class:`Store` implements :class:`busenergy.records.ProfileStore` on SQLAlchemy
 Core, the same code for SQLite and PostgreSQL. Every write is one ``engine.begin()``
-transaction, so a failure leaves nothing half-written. Every profile read verifies the
-blob's checksum and shape; a corrupt row raises :class:`~busenergy.errors.ProfileError`.
+transaction, so a failure leaves nothing half-written; inside :meth:`Store.batched` (a
+replay) the writes of up to a second share one transaction, each write a savepoint in it.
+Every profile read verifies the blob's checksum and shape; a corrupt row raises
+:class:`~busenergy.errors.ProfileError`.
 """
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -121,6 +125,46 @@ class ActiveProfile:
     skipped: tuple[str, ...] = ()
 
 
+class StoreBatch:
+    """The transaction :meth:`Store.batched` holds; :meth:`commit_if_due` between chunks."""
+
+    def __init__(self, store: Store, conn: sa.Connection, every_s: float) -> None:
+        self._store = store
+        self._conn = conn
+        self._tx = conn.begin()
+        self.every_s = every_s
+        self._since = time.monotonic()
+        #: Transactions committed [1].
+        self.commits = 0
+
+    def commit_if_due(self) -> None:
+        """Commit (and begin the next transaction) when ``every_s`` has passed."""
+        if time.monotonic() - self._since >= self.every_s:
+            self.commit(again=True)
+
+    def commit(self, again: bool = False) -> None:
+        """Commit what was written; with ``again`` begin the next transaction."""
+        try:
+            self._tx.commit()
+        except SQLAlchemyError as exc:
+            raise StoreError(
+                f"cannot commit the replay's writes to store {self._store.description}: "
+                f"{getattr(exc, 'orig', exc)}; the trips since the last commit were not "
+                "stored; run it again (trips stored already are skipped)"
+            ) from exc
+        self.commits += 1
+        if again:
+            self._tx = self._conn.begin()
+            self._since = time.monotonic()
+
+    def rollback(self) -> None:
+        """Undo what was written since the last commit."""
+        try:
+            self._tx.rollback()
+        except SQLAlchemyError:  # the connection is gone: nothing to undo in it
+            pass
+
+
 class Store:
     """A profile store on a SQLAlchemy engine; open one with :func:`open_store`.
 
@@ -139,6 +183,8 @@ class Store:
         self._description = description
         self._clock: Clock = clock if clock is not None else _utc_now
         self._closed = False
+        #: The thread that holds :meth:`batched`'s connection, the connection, the batch.
+        self._held: tuple[int, sa.Connection, StoreBatch] | None = None
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -178,10 +224,65 @@ class Store:
             raise StoreError(f"store {self._description} is closed; open it again")
 
     @contextmanager
-    def _write(self, action: str) -> Iterator[sa.Connection]:
-        """One transaction: committed when the block ends, rolled back on any exception."""
+    def batched(self, every_s: float = 1.0) -> Iterator[StoreBatch]:
+        """Hold one transaction for this thread's writes (and reads) for a while.
+
+        Every write made in the block is a savepoint of the held transaction: whole or,
+        on an error, not at all, as on its own. :meth:`StoreBatch.commit_if_due` commits
+        once ``every_s`` seconds have passed (a replay calls it between chunks); the end of
+        the block commits. An exception in the block commits the writes completed before
+        it (as separate transactions would have) and is re-raised; a process killed loses
+        the writes since the last commit, whole trips with their profile updates (a
+        replay run again makes them). Other writers of a SQLite store wait meanwhile.
+        Nested, the outer batch is used (and commits).
+        """
         self._check_open()
+        me = threading.get_ident()
+        if self._held is not None and self._held[0] == me:
+            yield self._held[2]
+            return
         try:
+            conn = self._engine.connect()
+            batch = StoreBatch(self, conn, every_s)
+        except DBAPIError as exc:
+            raise StoreError(
+                f"cannot begin writing to store {self._description}: {exc.orig}"
+            ) from exc
+        self._held = (me, conn, batch)
+        try:
+            try:
+                yield batch
+            except BaseException:
+                try:
+                    batch.commit()
+                except StoreError:
+                    batch.rollback()
+                raise
+            batch.commit()
+        finally:
+            self._held = None
+            conn.close()
+
+    def _held_conn(self) -> sa.Connection | None:
+        held = self._held
+        if held is not None and held[0] == threading.get_ident():
+            return held[1]
+        return None
+
+    @contextmanager
+    def _write(self, action: str) -> Iterator[sa.Connection]:
+        """One transaction: committed when the block ends, rolled back on any exception.
+
+        Inside :meth:`batched`: a savepoint of the held transaction, released or rolled
+        back the same way.
+        """
+        self._check_open()
+        held = self._held_conn()
+        try:
+            if held is not None:
+                with held.begin_nested():
+                    yield held
+                return
             with self._engine.begin() as conn:
                 yield conn
         except DBAPIError as exc:
@@ -196,7 +297,11 @@ class Store:
     @contextmanager
     def _read(self, action: str) -> Iterator[sa.Connection]:
         self._check_open()
+        held = self._held_conn()
         try:
+            if held is not None:  # sees the held transaction's writes
+                yield held
+                return
             with self._engine.connect() as conn:
                 conn.execution_options(**{connect.READ_ONLY_OPTION: True})
                 yield conn
