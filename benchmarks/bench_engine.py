@@ -19,8 +19,10 @@ Prints, measured in this process on the same data:
 - the whole ``busenergy replay`` command on one bus's service day at 10 Hz (line 401,
   ``--trips-per-day`` trips, simulated here): ``--engine sample`` against the batch
   default, cold (an empty numba cache: JIT compile included) and warm (cached), wall
-  time of the command as a user runs it, with ratios; the two outputs are compared byte
-  for byte.
+  and CPU time of the command as a user runs it, medians of ``--runs`` runs each, with
+  ratios; the outputs are compared byte for byte. Beside them the fixed costs that bound
+  the batch command from below: the interpreter with the command's imports, numba's
+  start-up, the kernel loop on the day's samples (at the rate measured above).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import math
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -228,20 +231,23 @@ def batch_rates(table, routes, store, settings) -> dict[str, float]:
     }
 
 
-def command_times(trips_per_day: int, keep: Path | None = None) -> dict[str, Any]:
-    """Wall time of ``busenergy replay`` on one bus's 10 Hz service day, per engine."""
+def command_times(trips_per_day: int, keep: Path | None = None, runs: int = 3) -> dict[str, Any]:
+    """Wall and CPU time of ``busenergy replay`` on one bus's 10 Hz service day, per engine:
+    medians of ``runs`` runs (cold: each with an empty numba cache)."""
     exe = str(Path(sys.executable).with_name("busenergy"))
     tmp = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="bench-replay-"))
     tmp.mkdir(parents=True, exist_ok=True)
     sim = tmp / "sim"
 
-    def run(*args: str, env: dict[str, str] | None = None) -> tuple[float, float]:
+    def run(
+        *args: str, env: dict[str, str] | None = None, argv0: str | None = None
+    ) -> tuple[float, float]:
         """(wall, CPU) seconds of one command; CPU = the child's user + system time."""
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(
-            [exe, *args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            env={**os.environ, **(env or {})},
+            [argv0 or exe, *args], check=True, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL, env={**os.environ, **(env or {})},
         )  # fmt: skip
         wall = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -274,13 +280,39 @@ def command_times(trips_per_day: int, keep: Path | None = None) -> dict[str, Any
             )  # fmt: skip
 
         cache = tmp / "numba-cache"
-        shutil.rmtree(cache, ignore_errors=True)
         env = {"NUMBA_CACHE_DIR": str(cache)}
-        cold = replay("batch", "batch", env)
-        warm = min((replay("batch", "batch", env) for _ in range(2)), key=lambda w: w[1])
-        sample = replay("sample", "sample")
+        cold, warm, sample = [], [], []
+        for _ in range(runs):  # interleaved: a busy machine slows each kind alike
+            shutil.rmtree(cache, ignore_errors=True)
+            cold.append(replay("batch", "batch", env))
+            warm.append(replay("batch", "batch", env))
+            sample.append(replay("sample", "sample"))
         same = filecmp.cmp(tmp / "batch.csv", tmp / "sample.csv", shallow=False)
-        return {"samples": n, "sample": sample, "cold": cold, "warm": warm, "same": same}
+        py = sys.executable
+        imports = [
+            run("-c", "import busenergy.cli, busenergy.engine.replay, busenergy.store, "
+                "busenergy.output, busenergy.telemetry.stream", argv0=py)
+            for _ in range(runs)
+        ]  # fmt: skip
+        numba = [
+            run("-c", "from busenergy.engine.batch import warm_up; warm_up()", env=env, argv0=py)
+            for _ in range(runs)
+        ]  # fmt: skip
+        bare = [run("-c", "pass", argv0=py) for _ in range(runs)]
+
+        def median(xs: list[tuple[float, float]]) -> tuple[float, float]:
+            return statistics.median(x[0] for x in xs), statistics.median(x[1] for x in xs)
+
+        return {
+            "samples": n,
+            "sample": median(sample),
+            "cold": median(cold),
+            "warm": median(warm),
+            "same": same,
+            "interpreter": median(bare),
+            "imports": median(imports),
+            "numba": median(numba),
+        }
     finally:
         if keep is None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -297,6 +329,7 @@ def main() -> None:
         "(32 on line 401: about 16 h); 0 skips it",
     )
     ap.add_argument("--keep", type=Path, default=None, help="keep the command's files here")
+    ap.add_argument("--runs", type=int, default=3, help="runs per command timing (median)")
     args = ap.parse_args()
     routes = route_set(length_m=8600.0)
     frame = make_day(n_trips=args.trips, length_m=8600.0, seed=11)
@@ -361,11 +394,12 @@ def main() -> None:
     print(f"ratio BatchFleet/Fleet:     {br['batch_fleet'] / br['sample_fleet']:12,.1f} x")
     print(f"first run (numba start-up, JIT or cache): {br['first_s']:.2f} s (whole first feed)")
     if args.command_trips > 0:
-        ct = command_times(args.command_trips, args.keep)
+        ct = command_times(args.command_trips, args.keep, args.runs)
+        n = ct["samples"]
         print()
         print(
             f"busenergy replay, one bus, 10 Hz, line 401, {args.command_trips} trips "
-            f"({ct['samples']:,} samples), the whole command:"
+            f"({n:,} samples), the whole command, medians of {args.runs} runs:"
         )
         print("                              wall [s]   CPU [s] (user + system of the command)")
         for label, key in (
@@ -381,6 +415,22 @@ def main() -> None:
             wall, cpu = ct[key]
             aim = "  (aim >= 4)" if key == "warm" else ""
             print(f"{label:28s}{base_wall / wall:9,.1f}x{base_cpu / cpu:9,.1f}x{aim}")
+        print("fixed costs of the batch command (floor):")
+        kernel_s = n / br["kernel"]
+        for label, key in (
+            ("interpreter alone:", "interpreter"),
+            ("interpreter + imports:", "imports"),
+            ("interpreter + numba start:", "numba"),
+        ):
+            wall, cpu = ct[key]
+            print(f"{label:28s}{wall:10,.2f}{cpu:10,.2f}")
+        print(f"{'kernel loop, these samples:':28s}{kernel_s:10,.2f}{kernel_s:10,.2f}"
+              "  (at the kernel rate above)")  # fmt: skip
+        floor = ct["imports"][1] + ct["numba"][1] - ct["interpreter"][1] + kernel_s
+        print(
+            f"CPU floor (imports + numba + kernel): {floor:.2f} s -> at most "
+            f"{base_cpu / floor:.1f}x the per-sample command's CPU"
+        )
         print(f"predictions CSV identical:  {'yes' if ct['same'] else 'NO'}")
         if not ct["same"]:
             raise SystemExit(1)

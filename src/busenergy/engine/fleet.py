@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from busenergy.engine.learning import Learner, RouteProfiles
+from busenergy.engine.learning import fleet_learning
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.vehicle import VehicleEngine
 from busenergy.profiles import TripRecord
@@ -70,17 +70,7 @@ class Fleet:
         self.settings = settings
         self.has_drivetrain = has_drivetrain
         self.on_record = on_record
-        self.profiles = RouteProfiles(store, use_updated=settings.learning)
-        self.learner = (
-            Learner(
-                store,
-                self.profiles,
-                learning=settings.learning,
-                history_trips=settings.update_history_trips,
-            )
-            if store is not None
-            else None
-        )
+        self.profiles, self.learner = fleet_learning(store, settings)
         self.engines: dict[str, VehicleEngine] = {}
 
     def engine(self, vehicle_id: str, has_drivetrain: bool | None = None) -> VehicleEngine:

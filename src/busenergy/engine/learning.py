@@ -14,11 +14,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
 from busenergy.records import ProfileStore, TripSummary, choose_profile
+
+if TYPE_CHECKING:
+    from busenergy.engine.settings import EngineSettings
 
 #: Flag of a finished trip the store already held (same vehicle and departure time): it
 #: was neither stored nor learned from again.
@@ -75,6 +79,24 @@ class RouteProfiles:
         if choice is None:
             return None
         return ActiveProfile(choice.profile, choice.kind, choice.profile.lookup(), skipped)
+
+
+def fleet_learning(
+    store: ProfileStore | None, settings: EngineSettings
+) -> tuple[RouteProfiles, Learner | None]:
+    """A fleet's shared profile cache and learner on ``store`` (None: record-only, no
+    learner), as both engines (:class:`~busenergy.engine.fleet.Fleet`,
+    :class:`~busenergy.engine.batch.BatchFleet`) set them up."""
+    profiles = RouteProfiles(store, use_updated=settings.learning)
+    if store is None:
+        return profiles, None
+    learner = Learner(
+        store,
+        profiles,
+        learning=settings.learning,
+        history_trips=settings.update_history_trips,
+    )
+    return profiles, learner
 
 
 class Learner:

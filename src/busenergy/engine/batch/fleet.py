@@ -34,7 +34,7 @@ import pyarrow.compute as pc
 from busenergy.engine import checks as ck
 from busenergy.engine.batch import _kernel as kn
 from busenergy.engine.fleet import STEP_COLUMNS
-from busenergy.engine.learning import ActiveProfile, Learner, RouteProfiles
+from busenergy.engine.learning import ActiveProfile, fleet_learning
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.vehicle import UNPROFILED_SPEED_M_S
 from busenergy.errors import InputError
@@ -237,17 +237,7 @@ class BatchFleet:
         self.settings = settings
         self.has_drivetrain = has_drivetrain
         self.on_record = on_record
-        self.profiles = RouteProfiles(store, use_updated=settings.learning)
-        self.learner = (
-            Learner(
-                store,
-                self.profiles,
-                learning=settings.learning,
-                history_trips=settings.update_history_trips,
-            )
-            if store is not None
-            else None
-        )
+        self.profiles, self.learner = fleet_learning(store, settings)
         self._pf, self._pi = _params(settings, has_drivetrain)
         rs = routes.routes
         nr = len(rs)
