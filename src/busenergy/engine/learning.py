@@ -193,6 +193,20 @@ class Learner:
             summary = replace(summary, flags=";".join(sorted(flags)))
         return summary
 
+    def recent_estimates(self, summary: TripSummary) -> tuple[float, float]:
+        """(mass_kg, aux_gain) a finished trip hands the vehicle's next trip as its recent
+        state: its own, or for a trip the store already held (``already_stored``: data seen
+        again, a rerun after a crash) the stored trip's, the estimates of the run the rest
+        of the store was learned from, through the store's optional
+        ``stored_trip_estimates(vehicle_id, start_time)``.
+        """
+        find = getattr(self.store, "stored_trip_estimates", None)
+        if find is not None and ALREADY_STORED in summary.flags.split(";"):
+            stored = find(summary.vehicle_id, summary.start_time)
+            if stored is not None:
+                return float(stored[0]), float(stored[1])
+        return summary.mass_kg, summary.aux_gain
+
     def _redo_missed_update(self, summary: TripSummary, tp: RouteProfile | None) -> bool:
         """The update a stored trip should have caused, made now if it is missing.
 

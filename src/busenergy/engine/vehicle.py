@@ -1022,21 +1022,23 @@ class VehicleEngine:
             bridged_s=trip.bridged_s,
             bridged_kwh=trip.bridged_j / J_PER_KWH,
         )
+        record = None
+        if status == "complete" and len(trip.rec_t) >= 2:
+            record = self._record(trip)
+        mass_kg, gain = trip.mass_kg, trip.gain
+        if self.learner is not None:
+            summary = self.learner.trip_finished(summary, record)
+            mass_kg, gain = self.learner.recent_estimates(summary)
         self.recent = prior.recent_after_trip(
             self.recent,
             t1,
             status,
             trip.lookup is not None,
             self.has_drivetrain,
-            trip.mass_kg,
+            mass_kg,
             self._drive_theta0_for(trip.route),
-            trip.gain,
+            gain,
         )
-        record = None
-        if status == "complete" and len(trip.rec_t) >= 2:
-            record = self._record(trip)
-        if self.learner is not None:
-            summary = self.learner.trip_finished(summary, record)
         if self.on_record is not None and record is not None:
             self.on_record(record, summary)
         self.completed.append(summary)

@@ -33,6 +33,15 @@ class MemoryStore:
         """The id of the stored trip of this vehicle and departure time, or None."""
         return self._trip_of.get((vehicle_id, start_time))
 
+    def stored_trip_estimates(
+        self, vehicle_id: str, start_time: float
+    ) -> tuple[float, float] | None:
+        """(mass_kg, aux_gain) the stored trip of this vehicle and departure ended with."""
+        for t in self.trips:
+            if (t.vehicle_id, t.start_time) == (vehicle_id, start_time):
+                return t.mass_kg, t.aux_gain
+        return None
+
     def save_trip(self, summary: TripSummary, trip_profile: RouteProfile | None) -> bool:
         key = (summary.vehicle_id, summary.start_time)  # a trip is its vehicle and departure
         if key in self._seen:

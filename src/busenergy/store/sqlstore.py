@@ -508,6 +508,25 @@ class Store:
             row = conn.execute(query).first()
         return None if row is None else str(row.trip)
 
+    def stored_trip_estimates(
+        self, vehicle_id: str, start_time: float
+    ) -> tuple[float, float] | None:
+        """(mass_kg, aux_gain) the stored trip of this vehicle and departure ended with.
+
+        A rerun's trip the store already holds hands the next trip these, its first run's
+        estimates, as the vehicle's recent state (issue 12 point 3), so that a rerun after
+        a crash learns what the uninterrupted run learned.
+        """
+        t = schema.trips
+        query = sa.select(t.c.mass_kg, t.c.aux_gain).where(
+            t.c.vehicle_id == vehicle_id, t.c.start_time == _float_to_db(start_time)
+        )
+        with self._read("look up a trip") as conn:
+            row = conn.execute(query).first()
+        if row is None:
+            return None
+        return codec.float_from_db(row.mass_kg), codec.float_from_db(row.aux_gain)
+
     def list_trips(self, route_id: str | None = None) -> list[TripSummary]:
         """Stored trip summaries, by start time then trip id."""
         t = schema.trips

@@ -608,21 +608,17 @@ class BatchFleet:
             bridged_s=float(fs[kn.F_BR_S]),
             bridged_kwh=float(fs[kn.F_BR_J]) / J_PER_KWH,
         )
-        veh.recent = prior.recent_after_trip(
-            veh.recent,
-            t1,
-            status,
-            has_lookup,
-            self.has_drivetrain,
-            float(fs[kn.F_MASS]),
-            route.unladen_mass_kg,
-            float(fs[kn.F_GAIN]),
-        )
         record = None
         if status == "complete" and n_rec + 1 >= 2:
             record = self._record(veh, rec, route.id, route.unladen_mass_kg, has_lookup)
+        mass_kg, gain = float(fs[kn.F_MASS]), float(fs[kn.F_GAIN])
         if self.learner is not None:
             summary = self.learner.trip_finished(summary, record)
+            mass_kg, gain = self.learner.recent_estimates(summary)
+        veh.recent = prior.recent_after_trip(
+            veh.recent, t1, status, has_lookup, self.has_drivetrain, mass_kg,
+            route.unladen_mass_kg, gain,
+        )
         if self.on_record is not None and record is not None:
             self.on_record(record, summary)
         veh.completed.append(summary)
