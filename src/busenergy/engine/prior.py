@@ -190,6 +190,8 @@ def recent_after_trip(
     mass_kg: float,
     reference_mass_kg: float,
     aux_gain: float,
+    *,
+    charged: bool = False,
 ) -> RecentState:
     """The vehicle's recent state after a trip ended.
 
@@ -221,8 +223,12 @@ def recent_after_trip(
         Its route's reference mass [kg].
     aux_gain : float
         The trip's final aux gain [1].
+    charged : bool
+        A charger fed the battery during the trip (flag ``charging``, issue 8): its
+        estimates read a net energy that is not the trip's, so, as for learning, nothing is
+        carried from it (on CNS-130 the A trip after a charging B trip started 12 % off).
     """
-    if status != "complete" or not has_profile or not has_drivetrain:
+    if charged or status != "complete" or not has_profile or not has_drivetrain:
         return recent
     if not math.isfinite(end_time_s):
         return recent

@@ -1038,6 +1038,7 @@ class VehicleEngine:
             mass_kg,
             self._drive_theta0_for(trip.route),
             gain,
+            charged=CHARGING in summary.flags.split(";"),
         )
         if self.on_record is not None and record is not None:
             self.on_record(record, summary)

@@ -617,7 +617,7 @@ class BatchFleet:
             mass_kg, gain = self.learner.recent_estimates(summary)
         veh.recent = prior.recent_after_trip(
             veh.recent, t1, status, has_lookup, self.has_drivetrain, mass_kg,
-            route.unladen_mass_kg, gain,
+            route.unladen_mass_kg, gain, charged=CHARGING in summary.flags.split(";"),
         )
         if self.on_record is not None and record is not None:
             self.on_record(record, summary)

@@ -64,6 +64,10 @@ def test_recent_state_after_a_trip():
     r = recent_after_trip(s, 90.0, "complete", True, True, 60000.0, 19000.0, 1.1)
     assert math.isnan(r.mass_ratio) and r.aux_gain == 1.1
     assert recent_after_trip(s, 90.0, "complete", True, True, math.nan, 19000.0, 50.0) is s
+    # a trip a charger fed (issue 8, flag ``charging``) is not carried, as it is not learned
+    args = (s, 90.0, "complete", True, True, 20000.0, 19000.0, 1.1)
+    assert recent_after_trip(*args, charged=True) is s
+    assert recent_after_trip(*args) == RecentState(90.0, pytest.approx(20 / 19), 1.1)
     assert RecentState.from_list(s.to_list()) == s
 
 
