@@ -482,6 +482,25 @@ def _clock(time_s: float) -> str:
     return f"{int(time_s // 3600):02d}:{int(time_s % 3600 // 60):02d}"
 
 
+IntervalOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--interval",
+        help="interval.json (from evaluate --compare): use its 90 % interval tables for every "
+        "trip instead of the ones learned per route in the store.",
+    ),
+]
+
+
+def _interval_fields(path: Path | None) -> dict[str, Any]:
+    """EngineSettings fields for ``--interval FILE`` (none without it)."""
+    if path is None:
+        return {}
+    from busenergy.engine.interval import load_interval_file
+
+    return load_interval_file(path)
+
+
 @app.command("replay")
 def replay_cmd(
     files: FilesArg,
@@ -502,6 +521,7 @@ def replay_cmd(
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
     power_sampling: PowerSamplingOpt = "instant",
     engine: EngineOpt = "batch",
+    interval: IntervalOpt = None,
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
@@ -527,6 +547,7 @@ def replay_cmd(
             learning=learning,
             update_history_trips=history,
             power_sampling=power_sampling,
+            **_interval_fields(interval),
         )
         route_set = load_routes(routes)
         _check_output("--out", out_path)
@@ -644,6 +665,16 @@ def evaluate_cmd(
             "comparison.html).",
         ),
     ] = False,
+    interval: IntervalOpt = None,
+    interval_learned: Annotated[
+        bool,
+        typer.Option(
+            "--interval-learned/--no-interval-learned",
+            help="Learn each route's 90 % interval from the trips the engine scored (in the "
+            "store, recalibrated as trips end); --no-interval-learned: fixed tables (with "
+            "--compare calibrated once on the training days).",
+        ),
+    ] = True,
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -674,15 +705,19 @@ def evaluate_cmd(
         with _open(files) as source:
             train, validation = split_days(source, validation_days=validation_days)
             truth_frame = pd.read_csv(truth) if truth is not None else None
+            fields = _interval_fields(interval) or {"interval_learned": interval_learned}
             settings = EngineSettings(
-                estimator=estimator, projection=projection, update_history_trips=history
+                estimator=estimator, projection=projection, update_history_trips=history, **fields
             )
             out_dir.mkdir(parents=True, exist_ok=True)
             api = EngineApi(
                 build_profile, partial(replay, engine=engine), open_store, streaming=True
             )
             if compare:
-                _compare(train, validation, route_set, ids, out_dir, settings, api)
+                _compare(
+                    train, validation, route_set, ids, out_dir, settings, api,
+                    fixed_interval=interval is not None,
+                )  # fmt: skip
                 return
             try:
                 result = run_evaluation(
@@ -700,14 +735,24 @@ def evaluate_cmd(
 
 
 def _compare(
-    train: Any, held_out: Any, routes: Any, ids: list[str], out_dir: Path, settings: Any, api: Any
+    train: Any,
+    held_out: Any,
+    routes: Any,
+    ids: list[str],
+    out_dir: Path,
+    settings: Any,
+    api: Any,
+    *,
+    fixed_interval: bool = False,
 ) -> None:
     """``evaluate --compare``: run, print the table and the aims, write the outputs."""
     from busenergy.evaluate.compare import run_comparison
     from busenergy.evaluate.compare_report import comparison_table, write_comparison
 
     try:
-        result = run_comparison(train, held_out, routes, ids, out_dir, settings, api=api)
+        result = run_comparison(
+            train, held_out, routes, ids, out_dir, settings, api=api, fixed_interval=fixed_interval
+        )
     finally:
         for label, part in (("training days", train), ("held-out days", held_out)):
             err.print(f"  {label}:", markup=False, highlight=False)

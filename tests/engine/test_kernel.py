@@ -23,6 +23,7 @@ import pyarrow as pa
 import pytest
 
 from busenergy.engine import EngineSettings, build_profile, replay
+from busenergy.engine import checks as ck
 from busenergy.engine.batch import BatchFleet, unsupported
 from busenergy.engine.batch.fleet import HONOURED_SETTINGS
 from busenergy.engine.fleet import Fleet
@@ -183,6 +184,8 @@ def _assert_same(table, routes, store, settings, chunks=1, window_rows=None):
             other = s2.profiles[key]
             assert prof.trip_count == other.trip_count
             np.testing.assert_allclose(other.rci_m_s2, prof.rci_m_s2, rtol=TOL, atol=TOL)
+        # (issue 12 point 6) the learned intervals: same windows, levels and tables
+        assert s1.interval_states == s2.interval_states
     return t1, p1, f1.counters()
 
 
@@ -502,6 +505,26 @@ def test_interval_settings_change_the_kernel_output(clean_day, clean_store):
         p1 = _batch_predictions(table, routes, clean_store, replace(base, **change))
         assert len(p1) == len(p0)
         assert not np.allclose(p1[column], p0[column], rtol=TOL, atol=TOL), change
+
+
+#: (issue 12 point 6) learned per-route tables from the first trip on, adapting fast: each
+#: trip's tables come from Python at its start, its projections at the points are recorded
+#: in the kernel (F_INT_PTS) and learned from at its end
+LEARNED_SETTINGS = EngineSettings(
+    interval_min_trips=1, interval_window_trips=3, interval_adapt_rate=0.3
+)
+
+
+def test_learned_interval_is_the_same(bad_day):
+    tel, routes, store = bad_day
+    t1, p1, _ = _assert_same(_table(tel), routes, store, LEARNED_SETTINGS, chunks=2)
+    ok = (p1["checks"].to_numpy() & ck.INTERVAL_OK) != 0
+    # the first trip of each route runs on the default band, later ones on learned tables
+    assert ok.any() and not ok.all()
+    default = _batch_predictions(_table(tel), routes, store, EngineSettings(interval_learned=False))
+    assert len(default) == len(p1)
+    assert not np.allclose(p1["projected_low_kwh"], default["projected_low_kwh"])
+    np.testing.assert_allclose(p1["projected_kwh"], default["projected_kwh"], rtol=TOL)
 
 
 #: issue 12 point 3: trips start from the vehicle's recent state (engine/prior.py); the

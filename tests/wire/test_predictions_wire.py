@@ -128,3 +128,21 @@ def test_random_bytes_raise_nothing_but_wire_error(data: bytes) -> None:
             decode(data)
         except WireError:
             pass
+
+
+def test_interval_fields_absent_from_an_old_sender_read_as_nan() -> None:
+    # (issue 12 point 6) a sender from before fields 22/23 never writes them: NaN, not 0
+    p = prediction()
+    new_fields = ("projected_low_kwh", "projected_high_kwh")
+    old = {k: v for k, v in p._asdict().items() if k not in new_fields}
+    data = prediction_pb2.Prediction(**old).SerializeToString()
+    back = decode_prediction(data)
+    assert math.isnan(back.projected_low_kwh) and math.isnan(back.projected_high_kwh)
+    assert back.projected_kwh == p.projected_kwh
+    batch = prediction_pb2.PredictionBatch(version=1)
+    batch.predictions.add().CopyFrom(prediction_pb2.Prediction(**old))
+    (got,), _ = decode_prediction_batch(batch.SerializeToString())
+    assert math.isnan(got.projected_low_kwh)
+    # a present 0 stays 0 (the fields have presence)
+    zero = decode_prediction(encode_prediction(prediction(projected_low_kwh=0.0)))
+    assert zero.projected_low_kwh == 0.0 and not math.copysign(1.0, zero.projected_low_kwh) < 0

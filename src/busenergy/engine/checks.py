@@ -18,6 +18,10 @@ PROFILE_OK = 1 << 7
 #: a prediction was produced for this sample and its values are finite; the engine cannot
 #: know whether a transport delivered it (an output layer that knows may clear the bit)
 OUTPUT_OK = 1 << 8
+#: (issue 12 point 6) the 90 % interval is calibrated: learned from at least
+#: ``interval_min_trips`` past trips of the route, or loaded (``--interval FILE``); unset, the
+#: trip carries the wide default band
+INTERVAL_OK = 1 << 9
 
 CHECKS: dict[str, int] = {
     "can_ok": CAN_OK,
@@ -29,6 +33,7 @@ CHECKS: dict[str, int] = {
     "reliability_ok": RELIABILITY_OK,
     "profile_ok": PROFILE_OK,
     "output_ok": OUTPUT_OK,
+    "interval_ok": INTERVAL_OK,
 }
 
 

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+from busenergy.engine.interval import IntervalBook, interval_book
 from busenergy.engine.split import CHARGING
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
@@ -56,6 +57,9 @@ class RouteProfiles:
         self.use_updated = use_updated
         self._cache: dict[str, ActiveProfile | None] = {}
         self.problems: list[str] = []
+        #: (issue 12 point 6) the routes' learned interval tables, shared like the
+        #: profiles (:func:`interval_of` makes it on first use)
+        self.interval: IntervalBook | None = None
 
     def active(self, route_id: str) -> ActiveProfile | None:
         """The profile for the next trip of ``route_id``, or None when it has none."""
@@ -82,6 +86,22 @@ class RouteProfiles:
         return ActiveProfile(choice.profile, choice.kind, choice.profile.lookup(), skipped)
 
 
+def interval_of(profiles: RouteProfiles, settings: EngineSettings) -> IntervalBook:
+    """The fleet's interval book on ``profiles`` (made from its store on first use)."""
+    if profiles.interval is None:
+        profiles.interval = interval_book(profiles.store, settings)
+    return profiles.interval
+
+
+def learn_interval(summary: TripSummary) -> bool:
+    """Whether a finished trip teaches the interval: complete, no charger fed it, and
+    not already stored (data seen again teaches nothing twice)."""
+    if summary.status != "complete":
+        return False
+    flags = summary.flags.split(";")
+    return CHARGING not in flags and ALREADY_STORED not in flags
+
+
 def fleet_learning(
     store: ProfileStore | None, settings: EngineSettings
 ) -> tuple[RouteProfiles, Learner | None]:
@@ -89,6 +109,7 @@ def fleet_learning(
     learner), as both engines (:class:`~busenergy.engine.fleet.Fleet`,
     :class:`~busenergy.engine.batch.BatchFleet`) set them up."""
     profiles = RouteProfiles(store, use_updated=settings.learning)
+    interval_of(profiles, settings)
     if store is None:
         return profiles, None
     learner = Learner(

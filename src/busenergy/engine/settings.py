@@ -15,18 +15,20 @@ ESTIMATOR_NAMES = ("kalman", "rls", "nlms", "lms")
 
 #: Progress points of the interval tables (issue 12 point 6): 0, 0.1, ..., 1.0 [1].
 INTERVAL_POINTS = 11
-#: Default 5 % and 95 % quantiles of past trips' error of ``projected_kwh`` at progress
-#: 0, 0.1, ..., 1.0, in % of the trip's normative energy: (final measured - projected) /
-#: |normative| [%]. Calibrated by ``busenergy evaluate --compare`` (``interval.json``,
-#: rounded to 0.1) on line 401 with 2 buses x 3 January days (seed 5) as training days and
-#: an April day (seed 6) held out: the training trips' conformal 5-95 % band (48 trips).
-#: Replay and serve use these unless given others; ``evaluate --compare`` recalibrates on
-#: its own training days.
+#: Default band of ``projected_kwh`` at progress 0, 0.1, ..., 1.0, in % of the trip's
+#: normative energy: (final measured - projected) / |normative| [%]. (issue 12 point 6,
+#: our call) Deliberately wide: the band a route's trips carry until the route has
+#: ``interval_min_trips`` trips of its own to learn from (predictions then lack the
+#: ``interval_ok`` check bit), and with ``interval_learned`` off. Held out across a season
+#: change (BT January -> July, 401 January -> April) pre-trip errors of 15-25 % of the
+#: normative energy occurred, so the band starts at +-25 % and narrows to +-1 % at the end.
+#: ``busenergy evaluate --compare`` writes calibrated tables (``interval.json``) that
+#: ``--interval FILE`` loads instead.
 DEFAULT_INTERVAL_LOW_PCT: tuple[float, ...] = (
-    -9.0, -9.6, -11.8, -9.4, -5.7, -5.8, -3.8, -4.5, -3.0, -2.1, 0.0,
+    -25.0, -22.0, -18.0, -14.0, -11.0, -9.0, -7.0, -5.0, -4.0, -3.0, -1.0,
 )  # fmt: skip
 DEFAULT_INTERVAL_HIGH_PCT: tuple[float, ...] = (
-    8.3, 11.9, 11.0, 8.6, 6.8, 8.2, 3.4, 4.5, 5.1, 4.1, 0.1,
+    25.0, 22.0, 18.0, 14.0, 11.0, 9.0, 7.0, 5.0, 4.0, 3.0, 1.0,
 )  # fmt: skip
 
 
@@ -130,6 +132,19 @@ class EngineSettings:
         (issue 12 point 6) z above: how many of the filters' standard deviations (the
         mass and aux-gain variances P times the remaining reference integrals) widen the
         interval beyond the past trips' spread; 0 uses the spread alone [1].
+    interval_learned : bool
+        (issue 12 point 6) True: each route's tables are learned from the trips the engine
+        itself scored (:class:`busenergy.engine.interval.IntervalBook`, kept in the store,
+        recalibrated as trips end); ``interval_low_pct``/``interval_high_pct`` are the
+        band until a route has ``interval_min_trips`` trips. False: those tables for every
+        trip, flagged calibrated (``--interval FILE`` loads them from ``interval.json``).
+    interval_window_trips, interval_min_trips : int
+        (issue 12 point 6) A route's last trips kept for its tables (memory per route:
+        this many x 11 errors), and the trips it needs before they replace the default [1].
+    interval_adapt_rate : float
+        (issue 12 point 6) Step per trip of each point's adaptive coverage level
+        (adaptive conformal inference): +rate x 0.9 after a trip outside the band, -rate
+        x 0.1 after one inside, within 0.5-0.995; 0 keeps the level at 90 % [1].
     prior_recent_share, prior_mass_tau_s, prior_aux_tau_s : float
         (issue 12) Each trip's filters start from the vehicle's recent state
         (:mod:`busenergy.engine.prior`): the last complete trip's deviation of mass (as a
@@ -191,6 +206,10 @@ class EngineSettings:
     interval_low_pct: tuple[float, ...] = DEFAULT_INTERVAL_LOW_PCT
     interval_high_pct: tuple[float, ...] = DEFAULT_INTERVAL_HIGH_PCT
     interval_filter_z: float = 0.0
+    interval_learned: bool = True
+    interval_window_trips: int = 60
+    interval_min_trips: int = 10
+    interval_adapt_rate: float = 0.05
     prior_recent_share: float = 0.8
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
@@ -214,6 +233,16 @@ class EngineSettings:
             raise InputError(
                 f"engine setting interval_filter_z must be finite and >= 0, got "
                 f"{self.interval_filter_z}"
+            )
+        if not (1 <= self.interval_min_trips <= self.interval_window_trips):
+            raise InputError(
+                "engine settings need 1 <= interval_min_trips <= interval_window_trips, got "
+                f"{self.interval_min_trips} and {self.interval_window_trips}"
+            )
+        if not (math.isfinite(self.interval_adapt_rate) and 0.0 <= self.interval_adapt_rate < 1.0):
+            raise InputError(
+                f"engine setting interval_adapt_rate must be in [0, 1), got "
+                f"{self.interval_adapt_rate}"
             )
         if self.estimator not in ESTIMATOR_NAMES:
             raise InputError(

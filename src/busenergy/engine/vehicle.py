@@ -24,7 +24,8 @@ import numpy as np
 
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
-from busenergy.engine.learning import Learner, RouteProfiles
+from busenergy.engine.interval import trip_errors_pct
+from busenergy.engine.learning import Learner, RouteProfiles, interval_of, learn_interval
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.estimators import get_estimator
@@ -166,6 +167,10 @@ class _Trip:
         "prev_psi_a_kwh",
         "charged_j",
         "prev_stand",
+        "int_lo",
+        "int_hi",
+        "int_pts",
+        "int_next",
     )
 
     def __init__(
@@ -192,6 +197,13 @@ class _Trip:
         self.rec_d = array("f")
         self.rec_ed = array("f")
         self.rec_ea = array("f")
+        # (issue 12 point 6) the trip's interval tables (set by the engine: the route's
+        # learned ones or the settings'), the projection at each table point it reached
+        # and the next point to record (engine/interval.record_points); a restart keeps them
+        self.int_lo: tuple[float, ...] = ()
+        self.int_hi: tuple[float, ...] = ()
+        self.int_pts: list[float] = []
+        self.int_next = 0
         self.reanchor(anchor, mass, gain)
         if lookup is not None:
             self.psi_tab = lookup.psi_drive_kwh_kg
@@ -290,6 +302,10 @@ class _Trip:
             "prev_psi_a_kwh": self.prev_psi_a_kwh,
             "charged_j": self.charged_j,
             "prev_stand": self.prev_stand,
+            "int_lo": list(self.int_lo),
+            "int_hi": list(self.int_hi),
+            "int_pts": list(self.int_pts),
+            "int_next": self.int_next,
         }
 
     def set_state(
@@ -340,6 +356,12 @@ class _Trip:
         self.prev_psi_a_kwh = float(state["prev_psi_a_kwh"])
         self.charged_j = float(state["charged_j"])
         self.prev_stand = float(state["prev_stand"])
+        self.int_lo = tuple(float(x) for x in state["int_lo"])
+        self.int_hi = tuple(float(x) for x in state["int_hi"])
+        self.int_pts = [float(x) for x in state["int_pts"]]
+        self.int_next = int(state["int_next"])
+        if not (len(self.int_lo) == len(self.int_hi) == len(self.int_pts) > 0):
+            raise ValueError("the trip's interval tables and points must have the same length")
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -422,8 +444,7 @@ class VehicleEngine:
         self._limit_frac = settings.error_limit_pct * 0.01
         self._rel_limit = settings.reliability_limit_pct
         self._rel_floor = settings.reliability_floor_share
-        self._int_lo = settings.interval_low_pct
-        self._int_hi = settings.interval_high_pct
+        self._interval = interval_of(profiles, settings)
         self._int_last = len(settings.interval_low_pct) - 1
         self._int_z = settings.interval_filter_z
         self._prior = settings.prior_params()
@@ -702,8 +723,8 @@ class VehicleEngine:
         # progress plus z filter standard deviations (engine/interval.py's
         # projection_interval, inlined)
         last = self._int_last
-        tlo = self._int_lo
-        thi = self._int_hi
+        tlo = trip.int_lo
+        thi = trip.int_hi
         x = progress * last
         if not x > 0.0:
             q_lo = tlo[0]
@@ -719,6 +740,14 @@ class VehicleEngine:
                 q_lo = p0 + f * (tlo[i + 1] - p0)
                 p0 = thi[i]
                 q_hi = p0 + f * (thi[i + 1] - p0)
+        # the projection at each table point the trip reached (learning the interval)
+        k = trip.int_next
+        if k <= last and x >= k:
+            pts = trip.int_pts
+            while k <= last and x >= k:
+                pts[k] = projected
+                k += 1
+            trip.int_next = k
         widen = 0.0
         z = self._int_z
         if z > 0.0:
@@ -932,6 +961,12 @@ class VehicleEngine:
         )
         if profile_ok:
             trip.checks = _ALWAYS | ck.PROFILE_OK
+        # (issue 12 point 6) the route's interval tables for this trip, learned or default
+        trip.int_lo, trip.int_hi, int_ok = self._interval.tables(route.id)
+        trip.int_pts = [math.nan] * (self._int_last + 1)
+        trip.int_next = 0
+        if int_ok:
+            trip.checks |= ck.INTERVAL_OK
         if not self.has_drivetrain:
             trip.flags.add("battery_only")
         if lookup is None:
@@ -1029,6 +1064,10 @@ class VehicleEngine:
         if self.learner is not None:
             summary = self.learner.trip_finished(summary, record)
             mass_kg, gain = self.learner.recent_estimates(summary)
+        if learn_interval(summary):
+            errors = trip_errors_pct(measured, trip.normative_kwh, trip.int_pts)
+            if errors is not None:
+                self._interval.observe(trip.route.id, errors)
         self.recent = prior.recent_after_trip(
             self.recent,
             t1,

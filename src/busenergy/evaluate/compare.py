@@ -269,6 +269,7 @@ def run_comparison(
     settings: Any,
     *,
     api: EngineApi | None = None,
+    fixed_interval: bool = False,
 ) -> ComparisonResult:
     """Train on ``train``, score the three methods on ``held_out`` (see the module docstring).
 
@@ -286,6 +287,12 @@ def run_comparison(
         Ours' settings (its interval tables are replaced by the calibrated ones).
     api : EngineApi, optional
         The engine (streaming); default :func:`~busenergy.evaluate.scenarios.default_api`.
+    fixed_interval : bool
+        The settings' interval tables were given (``--interval FILE``): ours uses them as
+        they are. Otherwise, with ``interval_learned`` (the default) ours uses the tables
+        each route learned in the training replay's store and goes on learning on the
+        held-out days (as in service); without it, the tables calibrated once on the
+        training trips (``interval.json`` holds these in every case).
     """
     api = default_api() if api is None else api
     route_ids = tuple(str(r) for r in route_ids)
@@ -336,7 +343,8 @@ def run_comparison(
     train_ours, train_result = replay(train, "base", "train-ours", ours)
     train_source, _ = replay(train, "base", "train-source", source)
     low, high = calibrate_interval(train_ours.trips_points)
-    ours = dataclasses.replace(ours, interval_low_pct=low, interval_high_pct=high)
+    if not (fixed_interval or settings.interval_learned):
+        ours = dataclasses.replace(ours, interval_low_pct=low, interval_high_pct=high)
     fixed: dict[str, tuple[float, float, float]] = {}
     for rid in route_ids:
         energies = [t.measured_kwh for t in train_ours.trips_points if t.route_id == rid]

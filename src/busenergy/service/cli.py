@@ -247,6 +247,15 @@ def serve_cmd(
         bool,
         typer.Option(envvar="BUSENERGY_LEARNING", help="Update profiles from new trips."),
     ] = True,
+    interval: Annotated[
+        Path | None,
+        typer.Option(
+            "--interval",
+            envvar="BUSENERGY_INTERVAL",
+            help="interval.json (from evaluate --compare): use its 90 % interval tables for "
+            "every trip instead of the ones learned per route in the store.",
+        ),
+    ] = None,
     log_level: Annotated[
         str,
         typer.Option(
@@ -296,6 +305,7 @@ def serve_cmd(
         import asyncio
 
         from busenergy.engine import EngineSettings
+        from busenergy.engine.interval import load_interval_file
         from busenergy.service.api import ApiSettings
         from busenergy.service.core import ServiceSettings
         from busenergy.service.ingest import OrderSettings
@@ -304,6 +314,7 @@ def serve_cmd(
         from busenergy.uplink.auth import BrokerAuth
 
         host, port = parse_listen(listen)
+        interval_fields = {} if interval is None else load_interval_file(interval)
         try:
             cluster = None
             if group is not None:
@@ -356,6 +367,7 @@ def serve_cmd(
                     projection=projection,
                     learning=learning,
                     update_history_trips=history,
+                    **interval_fields,
                 ),
                 api=ApiSettings(max_body_bytes=max_body_bytes, keepalive_s=keepalive),
                 log_level=log_level.lower(),

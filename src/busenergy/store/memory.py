@@ -18,6 +18,14 @@ class MemoryStore:
     _counter: int = 0
     _seen: set[tuple[str, float]] = field(default_factory=set)
     _trip_of: dict[tuple[str, float], str] = field(default_factory=dict)
+    #: (issue 12 point 6) route -> learned interval state (JSON text)
+    interval_states: dict[str, str] = field(default_factory=dict)
+
+    def load_interval_state(self, route_id: str) -> str | None:
+        return self.interval_states.get(route_id)
+
+    def save_interval_state(self, route_id: str, state: str) -> None:
+        self.interval_states[route_id] = state
 
     def load_profile(self, route_id: str, kind: str) -> RouteProfile | None:
         return self.profiles.get((route_id, kind))

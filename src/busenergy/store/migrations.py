@@ -144,8 +144,26 @@ def _v3_trip_identity(conn: sa.Connection) -> None:
     )
 
 
+def _v4_interval_states(conn: sa.Connection) -> None:
+    """Version 4: per route, the learned interval's state (issue 12 point 6; frozen DDL)."""
+    md = sa.MetaData()
+    sa.Table(
+        "interval_states",
+        md,
+        sa.Column("route_id", sa.String(200), primary_key=True),
+        sa.Column("state", sa.Text, nullable=False),
+        sa.Column("updated_at", sa.DateTime(timezone=True), nullable=False),
+    )
+    md.create_all(conn)
+
+
 #: Every migration, in order; ``len(MIGRATIONS)`` is the code's schema version.
-MIGRATIONS: tuple[Migration, ...] = (_v1_initial, _v2_trip_accounting, _v3_trip_identity)
+MIGRATIONS: tuple[Migration, ...] = (
+    _v1_initial,
+    _v2_trip_accounting,
+    _v3_trip_identity,
+    _v4_interval_states,
+)
 
 if len(MIGRATIONS) != schema.SCHEMA_VERSION:  # pragma: no cover - guards a code edit
     raise RuntimeError("schema.SCHEMA_VERSION must equal len(migrations.MIGRATIONS)")

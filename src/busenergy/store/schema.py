@@ -25,6 +25,11 @@ Tables
 ``trip_counter``
     One row per :meth:`Store.new_trip_id` call; its autoincrement ``id`` makes trip ids
     unique across processes.
+``interval_states``
+    (version 4, issue 12 point 6) One row per route: its learned 90 % interval, the window
+    of its last trips' forecast errors by progress and the adaptive coverage levels, as
+    JSON text with a SHA-256 of its body
+    (:meth:`busenergy.engine.interval.RouteInterval.to_json`); replaced as trips end.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 #: Schema version these tables correspond to (the number of migrations).
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 #: Kinds of reference profile the ``profiles`` table holds.
 REFERENCE_KINDS: tuple[str, ...] = ("base", "updated", "prior")
@@ -134,5 +139,19 @@ trip_counter = sa.Table(
     sqlite_autoincrement=True,
 )
 
+interval_states = sa.Table(
+    "interval_states",
+    metadata,
+    sa.Column("route_id", sa.String(200), primary_key=True),
+    sa.Column("state", sa.Text, nullable=False),
+    sa.Column("updated_at", sa.DateTime(timezone=True), nullable=False),
+)
+
 #: Tables the store owns, besides ``schema_version``.
-DATA_TABLES: tuple[str, ...] = ("profiles", "trips", "trip_profiles", "trip_counter")
+DATA_TABLES: tuple[str, ...] = (
+    "profiles",
+    "trips",
+    "trip_profiles",
+    "trip_counter",
+    "interval_states",
+)

@@ -575,6 +575,24 @@ class Store:
         with self._write(f"mark trip profiles of route {route_id} consumed") as conn:
             self._mark_consumed(conn, route_id, consumed_trips)
 
+    # ------------------------------------------------------------------ learned interval
+    def load_interval_state(self, route_id: str) -> str | None:
+        """The stored interval state of ``route_id`` (JSON text), or None (issue 12 point 6;
+        :class:`busenergy.engine.interval.IntervalBook` checks and decodes it)."""
+        t = schema.interval_states
+        with self._read(f"load the interval of route {route_id}") as conn:
+            value = conn.execute(sa.select(t.c.state).where(t.c.route_id == route_id)).scalar()
+        return None if value is None else str(value)
+
+    def save_interval_state(self, route_id: str, state: str) -> None:
+        """Replace the stored interval state of ``route_id``."""
+        t = schema.interval_states
+        with self._write(f"save the interval of route {route_id}") as conn:
+            conn.execute(sa.delete(t).where(t.c.route_id == route_id))
+            conn.execute(
+                sa.insert(t).values(route_id=route_id, state=state, updated_at=self._clock())
+            )
+
     # ------------------------------------------------------------------ helpers
     def _profile_values(self, profile: RouteProfile) -> dict[str, Any]:
         values = _blob_values(profile)

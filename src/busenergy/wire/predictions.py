@@ -9,6 +9,7 @@ message (the service's ``busenergy.predictions.<vehicle_id>`` subject).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import fields
 from typing import Any, Final, TypeVar
@@ -26,6 +27,10 @@ PREDICTION_WIRE_VERSION: Final = 1
 MAX_PREDICTION_BYTES: Final = 4 * 1024 * 1024
 
 _TRIP_FIELDS: Final = tuple(f.name for f in fields(TripSummary))
+
+#: Prediction fields with presence on the wire (``optional``, issue 12 point 6): absent in
+#: a message from a sender that predates them, they read as NaN, not protobuf's 0.
+_OPTIONAL_PREDICTION_FIELDS: Final = frozenset({"projected_low_kwh", "projected_high_kwh"})
 
 _M = TypeVar("_M", bound=Message)
 
@@ -65,9 +70,16 @@ def prediction_from_proto(msg: prediction_pb2.Prediction) -> Prediction:
     Returns
     -------
     Prediction
-        The record (fields absent from the message are 0 or ``""``, protobuf's defaults).
+        The record (fields absent from the message are 0 or ``""``, protobuf's defaults,
+        except the optional interval ends ``projected_low_kwh``/``projected_high_kwh``:
+        NaN when absent, as from an older sender).
     """
-    return Prediction._make(getattr(msg, name) for name in PREDICTION_COLUMNS)
+    return Prediction._make(
+        getattr(msg, name)
+        if name not in _OPTIONAL_PREDICTION_FIELDS or msg.HasField(name)
+        else math.nan
+        for name in PREDICTION_COLUMNS
+    )
 
 
 def trip_to_proto(trip: TripSummary) -> prediction_pb2.TripEvent:

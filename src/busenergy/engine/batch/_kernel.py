@@ -228,7 +228,16 @@ F_END = F_PREV + 5  # 5 values: the trip's end snapshot
     F_CHARGED_J,
     F_PREV_STAND,
 ) = range(F_END + 5, F_END + 38)
-F_SIZE = F_END + 38
+#: Points of the interval tables (EngineSettings.INTERVAL_POINTS) [1].
+INT_POINTS = 11
+# (issue 12 point 6, learned interval) the trip's interval tables (set by Python at the
+# trip's start: the route's learned tables or the settings'), the projection recorded at
+# each table point (engine/interval.record_points) and the next point to record
+F_INT_LO = F_END + 38  # INT_POINTS values [%]
+F_INT_HI = F_INT_LO + INT_POINTS  # INT_POINTS values [%]
+F_INT_PTS = F_INT_HI + INT_POINTS  # INT_POINTS values [kWh]
+F_INT_NEXT = F_INT_PTS + INT_POINTS  # index of the next point (as a float)
+F_SIZE = F_INT_NEXT + 1
 
 # parameters pf[...] (floats) and pi[...] (integers), from EngineSettings
 (
@@ -263,9 +272,8 @@ F_SIZE = F_END + 38
     P_AUX_RAMP_FROM,
     P_AUX_RAMP_TO,
     P_INT_Z,
-    P_INT_LO,  # INT_POINTS values: interval_low_pct
+    P_INT_LO,  # INT_POINTS values: interval_low_pct (the trips use F_INT_LO/HI)
 ) = range(32)
-INT_POINTS = 11
 P_INT_HI = P_INT_LO + INT_POINTS  # INT_POINTS values: interval_high_pct
 PF_SIZE = P_INT_HI + INT_POINTS
 (
@@ -968,19 +976,26 @@ def _estimate(  # type: ignore[no-untyped-def]
     last = INT_POINTS - 1
     x = progress * last
     if not x > 0.0:
-        q_lo = pf[P_INT_LO]
-        q_hi = pf[P_INT_HI]
+        q_lo = fs[F_INT_LO]
+        q_hi = fs[F_INT_HI]
     else:
         i = int(x)
         if i >= last:
-            q_lo = pf[P_INT_LO + last]
-            q_hi = pf[P_INT_HI + last]
+            q_lo = fs[F_INT_LO + last]
+            q_hi = fs[F_INT_HI + last]
         else:
             f = x - i
-            p0 = pf[P_INT_LO + i]
-            q_lo = p0 + f * (pf[P_INT_LO + i + 1] - p0)
-            p0 = pf[P_INT_HI + i]
-            q_hi = p0 + f * (pf[P_INT_HI + i + 1] - p0)
+            p0 = fs[F_INT_LO + i]
+            q_lo = p0 + f * (fs[F_INT_LO + i + 1] - p0)
+            p0 = fs[F_INT_HI + i]
+            q_hi = p0 + f * (fs[F_INT_HI + i + 1] - p0)
+    # the projection at each table point the trip reached (learning the interval)
+    k = int(fs[F_INT_NEXT])
+    if k <= last and x >= k:
+        while k <= last and x >= k:
+            fs[F_INT_PTS + k] = projected
+            k += 1
+        fs[F_INT_NEXT] = k
     widen = 0.0
     z = pf[P_INT_Z]
     if z > 0.0:

@@ -35,7 +35,8 @@ from busenergy.engine import checks as ck
 from busenergy.engine import prior
 from busenergy.engine.batch import _kernel as kn
 from busenergy.engine.fleet import STEP_COLUMNS
-from busenergy.engine.learning import ActiveProfile, fleet_learning
+from busenergy.engine.interval import trip_errors_pct
+from busenergy.engine.learning import ActiveProfile, fleet_learning, interval_of, learn_interval
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.engine.vehicle import UNPROFILED_SPEED_M_S
@@ -76,7 +77,8 @@ HONOURED_SETTINGS = frozenset(
         "reliability_limit_pct reliability_floor_share mass_half_share "
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
         "aux_ramp_from_share aux_ramp_to_share interval_low_pct interval_high_pct "
-        "interval_filter_z prior_recent_share prior_mass_tau_s prior_aux_tau_s "
+        "interval_filter_z interval_learned interval_window_trips interval_min_trips "
+        "interval_adapt_rate prior_recent_share prior_mass_tau_s prior_aux_tau_s "
         "battery_only_split"
     ).split()
 )
@@ -250,6 +252,7 @@ class BatchFleet:
         self.has_drivetrain = has_drivetrain
         self.on_record = on_record
         self.profiles, self.learner = fleet_learning(store, settings)
+        self._interval = interval_of(self.profiles, settings)
         self._pf, self._pi = _params(settings, has_drivetrain)
         self._drive_p0 = float(self._pf[kn.P_DRIVE_P0])
         self._aux_p0 = float(self._pf[kn.P_AUX_P0])
@@ -514,6 +517,14 @@ class BatchFleet:
         veh.tables = tables
         st[kn.S_TRIPNO] = self._trip_number(veh)
         st[kn.S_CHECKS] = ck.ESTIMATION_ACTIVE | (ck.PROFILE_OK if profile_ok else 0)
+        # (issue 12 point 6) the route's interval tables for this trip, learned or default
+        int_lo, int_hi, int_ok = self._interval.tables(route.id)
+        fs[kn.F_INT_LO : kn.F_INT_LO + kn.INT_POINTS] = int_lo
+        fs[kn.F_INT_HI : kn.F_INT_HI + kn.INT_POINTS] = int_hi
+        fs[kn.F_INT_PTS : kn.F_INT_PTS + kn.INT_POINTS] = math.nan
+        fs[kn.F_INT_NEXT] = 0.0
+        if int_ok:
+            st[kn.S_CHECKS] |= ck.INTERVAL_OK
         flags = 0 if self.has_drivetrain else kn.FL_BATTERY_ONLY
         fs[kn.F_NORM] = normative
         s = self.settings
@@ -615,6 +626,14 @@ class BatchFleet:
         if self.learner is not None:
             summary = self.learner.trip_finished(summary, record)
             mass_kg, gain = self.learner.recent_estimates(summary)
+        if learn_interval(summary):
+            errors = trip_errors_pct(
+                measured,
+                float(fs[kn.F_NORM]),
+                [float(x) for x in fs[kn.F_INT_PTS : kn.F_INT_PTS + kn.INT_POINTS]],
+            )
+            if errors is not None:
+                self._interval.observe(route.id, errors)
         veh.recent = prior.recent_after_trip(
             veh.recent, t1, status, has_lookup, self.has_drivetrain, mass_kg,
             route.unladen_mass_kg, gain, charged=CHARGING in summary.flags.split(";"),
