@@ -155,6 +155,14 @@ def profile_build(
         ),
     ] = None,
     power_sampling: PowerSamplingOpt = "instant",
+    seed_interval: Annotated[
+        bool,
+        typer.Option(
+            "--seed-interval/--no-seed-interval",
+            help="Then replay the files against the new profile and store the route's 90 % "
+            "interval learned from those trips (replay and serve go on learning it).",
+        ),
+    ] = True,
 ) -> None:
     """Cut the route's trips by its geofences, build and store its base profile."""
     with _errors():
@@ -190,6 +198,18 @@ def profile_build(
         skipped = prof.provenance.get("skipped") or []
         if skipped:
             out.print(f"skipped {len(skipped)} unhealthy trips: {skipped}")
+        if seed_interval:
+            from busenergy.engine.interval import seed_interval as seed
+
+            with open_store(store) as st, _open(files) as source:
+                n = seed(
+                    source, route_set, route, st, EngineSettings(power_sampling=power_sampling)
+                )
+            out.print(
+                f"interval of route {route} seeded from {n} trips"
+                if n
+                else f"interval of route {route} not seeded: no complete trip was scored"
+            )
         if report is None and "://" not in store:
             report = Path(store).parent
         _write_rmse(result, route, report)

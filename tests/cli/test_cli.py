@@ -10,6 +10,7 @@ as it was (CONTRACT.md "Commands").
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import shutil
@@ -255,6 +256,49 @@ def test_profile_build_uses_the_trips_of_days_1_and_2(built: Built):
             assert prof is not None and prof.trip_count == 8
             assert prof.length_m == pytest.approx(LENGTH_M, rel=0.01)
     assert (built.store.parent / "rmse_T-A.csv").is_file()
+
+
+def test_profile_build_seeds_the_routes_interval(built: Built):
+    # (issue 12 point 6) the training trips replayed against the new profile: each route's
+    # learned interval starts from them (8 < interval_min_trips: not yet calibrated)
+    from busenergy.engine.interval import RouteInterval
+
+    for rid, result in built.results.items():
+        assert f"interval of route {rid} seeded from 8 trips" in result.stdout
+    with open_store(str(built.store)) as st:
+        for rid in ("T-A", "T-B"):
+            text = st.load_interval_state(rid)
+            assert text is not None
+            state = RouteInterval.from_json(text, 11, 60)
+            assert state.trips_seen == 8 and len(state.window) == 8
+            # a trip's errors shrink towards its end (the projection converges)
+            pre = [abs(e[0]) for e in state.window]
+            end = [abs(e[9]) for e in state.window]
+            assert sum(end) < sum(pre)
+
+
+def test_replay_with_an_interval_file(logs: Logs, store: Path, tmp_path: Path):
+    from busenergy.engine import checks as ck
+
+    low, high = [-3.0] * 11, [4.0] * 11
+    path = tmp_path / "interval.json"
+    path.write_text(json.dumps({"interval_low_pct": low, "interval_high_pct": high}))
+    _, pred, _ = replay(logs, store, tmp_path, extra=("--interval", str(path)))
+    assert len(pred)
+    assert ((pred["checks"].to_numpy() & ck.INTERVAL_OK) != 0).all()
+    band = (pred["projected_high_kwh"] - pred["projected_low_kwh"]) / pred["normative_kwh"].abs()
+    np.testing.assert_allclose(band, 0.07, rtol=1e-4)  # CSV rounding
+    # without the file: the store's tables (8 seeded trips: not yet calibrated, the default)
+    _, plain, _ = replay(logs, store, tmp_path)
+    assert ((plain["checks"].to_numpy() & ck.INTERVAL_OK) == 0).any()
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    result = run(
+        "replay", "--routes", logs.routes, "--store", store, "--out", tmp_path / "p.csv",
+        "--interval", bad, logs.day3,
+    )  # fmt: skip
+    assert result.exit_code == 2
+    assert "not an interval.json" in result.output
 
 
 def test_profile_show_lists_the_base_profiles(store: Path):

@@ -89,7 +89,9 @@ class RouteProfiles:
 def interval_of(profiles: RouteProfiles, settings: EngineSettings) -> IntervalBook:
     """The fleet's interval book on ``profiles`` (made from its store on first use)."""
     if profiles.interval is None:
-        profiles.interval = interval_book(profiles.store, settings)
+        book = interval_book(profiles.store, settings)
+        book.problems = profiles.problems  # reported with the profiles' (replay, serve)
+        profiles.interval = book
     return profiles.interval
 
 
