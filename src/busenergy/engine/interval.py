@@ -203,6 +203,21 @@ class RouteInterval:
     levels: list[float]
     trips_seen: int = 0
     tables: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    #: per point, the running (exponentially weighted) mean of recent trips' errors the
+    #: window's residuals are centred on (all 0 with ``interval_bias_rate`` 0) [%]
+    bias: list[float] = field(default_factory=list)
+
+    def recalibrate(self) -> None:
+        """The tables from the window's residuals, shifted by the running bias."""
+        t = window_tables(self.window, self.levels)
+        if t is None or not any(self.bias):
+            self.tables = t
+            return
+        b = self.bias
+        self.tables = (
+            tuple(x + b[k] for k, x in enumerate(t[0])),
+            tuple(x + b[k] for k, x in enumerate(t[1])),
+        )
 
     def to_json(self) -> str:
         """The stored form: JSON text (NaN as null) with a SHA-256 of its body."""
@@ -210,6 +225,7 @@ class RouteInterval:
             "version": INTERVAL_STATE_VERSION,
             "points": len(self.levels),
             "levels": self.levels,
+            "bias": self.bias,
             "trips_seen": self.trips_seen,
             "errors_pct": [[None if math.isnan(x) else x for x in e] for e in self.window],
         }
@@ -234,6 +250,9 @@ class RouteInterval:
             if body["points"] != n_points or len(body["levels"]) != n_points:
                 raise ValueError(f"{body['points']} points, the engine's tables hold {n_points}")
             levels = [float(x) for x in body["levels"]]
+            bias = [float(x) for x in body.get("bias", [0.0] * n_points)]
+            if len(bias) != n_points or not all(math.isfinite(x) for x in bias):
+                raise ValueError("the running bias must hold one finite value per point")
             errors = []
             for e in body["errors_pct"]:
                 if len(e) != n_points:
@@ -247,8 +266,8 @@ class RouteInterval:
         except (KeyError, TypeError, AttributeError, json.JSONDecodeError) as exc:
             raise ValueError(f"malformed ({type(exc).__name__}: {exc})") from exc
         window: deque[tuple[float, ...]] = deque(errors[-window_trips:], maxlen=window_trips)
-        state = RouteInterval(window, levels, trips_seen)
-        state.tables = window_tables(window, levels)
+        state = RouteInterval(window, levels, trips_seen, bias=bias)
+        state.recalibrate()
         return state
 
 
@@ -272,6 +291,8 @@ class IntervalBook:
         Nominal coverage [1].
     learned : bool
         False: always the default tables, flagged calibrated (``--interval FILE``).
+    bias_rate : float
+        Weight of each new trip in the running bias the band is centred on (0: none) [1].
     """
 
     store: Any
@@ -282,6 +303,7 @@ class IntervalBook:
     adapt_rate: float = 0.05
     coverage: float = 0.9
     learned: bool = True
+    bias_rate: float = 0.0
     routes: dict[str, RouteInterval] = field(default_factory=dict)
     #: Messages about refused stored states (the default was used instead).
     problems: list[str] = field(default_factory=list)
@@ -302,7 +324,9 @@ class IntervalBook:
                     f"it is learned again from new trips: the stored state is corrupt ({exc})"
                 )
         if state is None:
-            state = RouteInterval(deque(maxlen=self.window_trips), [self.coverage] * n)
+            state = RouteInterval(
+                deque(maxlen=self.window_trips), [self.coverage] * n, bias=[0.0] * n
+            )
         self.routes[route_id] = state
         return state
 
@@ -332,9 +356,16 @@ class IntervalBook:
                     miss = 0.0 if lo[k] <= e <= hi[k] else 1.0
                     level = state.levels[k] + rate * (miss - miss_target)
                     state.levels[k] = min(max(level, 0.5), 0.995)
-        state.window.append(errors)
+        # the window keeps residuals from the running bias (with bias_rate 0: the errors)
+        b = state.bias
+        state.window.append(tuple(e - b[k] for k, e in enumerate(errors)))
+        beta = self.bias_rate
+        if beta > 0.0:
+            for k, e in enumerate(errors):
+                if math.isfinite(e):
+                    b[k] += beta * (e - b[k])
         state.trips_seen += 1
-        state.tables = window_tables(state.window, state.levels)
+        state.recalibrate()
         save = getattr(self.store, "save_interval_state", None)
         if save is not None:
             save(route_id, state.to_json())
@@ -418,6 +449,7 @@ def interval_book(store: Any, settings: Any) -> IntervalBook:
         window_trips=settings.interval_window_trips,
         min_trips=settings.interval_min_trips,
         adapt_rate=settings.interval_adapt_rate,
+        bias_rate=settings.interval_bias_rate,
         learned=settings.interval_learned,
     )
 

@@ -145,6 +145,11 @@ class EngineSettings:
         (issue 12 point 6) Step per trip of each point's adaptive coverage level
         (adaptive conformal inference): +rate x 0.9 after a trip outside the band, -rate
         x 0.1 after one inside, within 0.5-0.995; 0 keeps the level at 90 % [1].
+    interval_bias_rate : float
+        (issue 12 point 6) The band is centred on a running mean of the route's recent
+        errors at each point (each new trip weighs this much; the window keeps residuals
+        from it), so a shift of the days (season, load) moves the band within a few trips;
+        0 centres it on the window's errors alone [1].
     prior_recent_share, prior_mass_tau_s, prior_aux_tau_s : float
         (issue 12) Each trip's filters start from the vehicle's recent state
         (:mod:`busenergy.engine.prior`): the last complete trip's deviation of mass (as a
@@ -210,6 +215,7 @@ class EngineSettings:
     interval_window_trips: int = 60
     interval_min_trips: int = 10
     interval_adapt_rate: float = 0.05
+    interval_bias_rate: float = 0.0
     prior_recent_share: float = 0.8
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
@@ -243,6 +249,11 @@ class EngineSettings:
             raise InputError(
                 f"engine setting interval_adapt_rate must be in [0, 1), got "
                 f"{self.interval_adapt_rate}"
+            )
+        if not (math.isfinite(self.interval_bias_rate) and 0.0 <= self.interval_bias_rate <= 1.0):
+            raise InputError(
+                f"engine setting interval_bias_rate must be in [0, 1], got "
+                f"{self.interval_bias_rate}"
             )
         if self.estimator not in ESTIMATOR_NAMES:
             raise InputError(

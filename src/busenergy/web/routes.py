@@ -87,6 +87,11 @@ CHECK_TEXT: dict[str, tuple[str, str, str]] = {
         "profile missing, unhealthy or a newer one passed over",
     ),
     "output_ok": ("Output", "prediction produced, values finite", "no finite prediction"),
+    "interval_ok": (
+        "Interval",
+        "90 % interval calibrated on the route's past trips",
+        "interval not yet calibrated: the wide default band",
+    ),
 }
 
 #: Most points a profile array is binned to for the page [1].

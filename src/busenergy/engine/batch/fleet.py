@@ -78,7 +78,8 @@ HONOURED_SETTINGS = frozenset(
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
         "aux_ramp_from_share aux_ramp_to_share interval_low_pct interval_high_pct "
         "interval_filter_z interval_learned interval_window_trips interval_min_trips "
-        "interval_adapt_rate prior_recent_share prior_mass_tau_s prior_aux_tau_s "
+        "interval_adapt_rate interval_bias_rate prior_recent_share prior_mass_tau_s "
+        "prior_aux_tau_s "
         "battery_only_split"
     ).split()
 )
