@@ -25,6 +25,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from busenergy.engine import EngineSettings, build_profile
+from busenergy.engine import checks as ck
 from busenergy.engine.fleet import iter_samples
 from busenergy.engine.learning import Learner, RouteProfiles
 from busenergy.engine.snapshot import (
@@ -36,6 +37,7 @@ from busenergy.engine.snapshot import (
 )
 from busenergy.engine.vehicle import VehicleEngine
 from busenergy.errors import SnapshotError
+from busenergy.records import PREDICTION_COLUMNS
 from busenergy.routes import RouteSet
 from busenergy.routes.detector import TripDetector
 from busenergy.store.memory import MemoryStore
@@ -65,7 +67,8 @@ def bits(x: Any) -> Any:
 def store_bits(store: MemoryStore) -> Any:
     profiles = {k: bits(p.to_dict()) for k, p in sorted(store.profiles.items())}
     pending = {k: [(t, bits(p.to_dict())) for t, p in v] for k, v in sorted(store.pending.items())}
-    return bits(store.trips), profiles, pending, store._counter
+    # (issue 12 point 6) and the routes' learned intervals
+    return bits(store.trips), profiles, pending, store._counter, dict(store.interval_states)
 
 
 # ---------------------------------------------------------------------- cases
@@ -108,6 +111,7 @@ def case(
     estimator: str = "kalman",
     prior_share: float = 0.0,
     split: bool = False,
+    interval_min_trips: int = 10,
 ) -> Case:
     """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
     day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
@@ -118,6 +122,8 @@ def case(
         estimator=estimator,
         prior_recent_share=prior_share,
         battery_only_split=split,
+        interval_min_trips=interval_min_trips,
+        interval_window_trips=max(interval_min_trips, 10),
     )
     if profiles == "base":
         for rid in ("T-A", "T-B"):
@@ -170,6 +176,9 @@ CASES = [
     (10, True, True, True, "base", "kalman", 0.9),
     (10, False, False, True, "base", "kalman", 0.0, True),  # battery alone, standstill split
     (1, False, True, True, "base", "kalman", 0.0, True),  # the split at 1 Hz with faults
+    # issue 12 point 6: learned interval tables from the second trip of a route on (a
+    # running trip's tables and recorded points travel in the snapshot)
+    (10, True, True, True, "base", "kalman", 0.0, False, 1),
 ]
 
 
@@ -263,6 +272,11 @@ def test_cases_cover_what_they_claim():
         False,
     )
     assert all("battery_only" in s.flags for s in battery.completed)
+    # the learned-interval case uses learned tables after each route's first trip
+    learned = case(*CASES[-1])
+    checks = [p[PREDICTION_COLUMNS.index("checks")] for p in learned.predictions if p is not None]
+    ok = [bool(c & ck.INTERVAL_OK) for c in checks]
+    assert any(ok) and not all(ok)
 
 
 # ---------------------------------------------------------------------- mid-trip helpers
