@@ -300,7 +300,7 @@ class IntervalBook:
     default_high_pct: tuple[float, ...]
     window_trips: int = 60
     min_trips: int = 10
-    adapt_rate: float = 0.05
+    adapt_rate: float = 0.1
     coverage: float = 0.9
     learned: bool = True
     bias_rate: float = 0.0

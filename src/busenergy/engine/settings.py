@@ -144,7 +144,13 @@ class EngineSettings:
     interval_adapt_rate : float
         (issue 12 point 6) Step per trip of each point's adaptive coverage level
         (adaptive conformal inference): +rate x 0.9 after a trip outside the band, -rate
-        x 0.1 after one inside, within 0.5-0.995; 0 keeps the level at 90 % [1].
+        x 0.1 after one inside, within 0.5-0.995; 0 keeps the level at 90 % [1]. 0.1
+        chosen on tuning runs not used for the reported figures (401 January seed 21 ->
+        July seed 22, BT January seed 31 -> April seed 32; offline replay of the learned
+        windows: mean distance of coverage from 85-95 % over 6 points 0.008 at 0.1 vs
+        0.015 at 0.05 and 0.018 at 0, differences of one or two trips in 24; the window
+        size 30 or 60 and a running bias
+        (``interval_bias_rate`` 0.1-0.3) did not help).
     interval_bias_rate : float
         (issue 12 point 6) The band is centred on a running mean of the route's recent
         errors at each point (each new trip weighs this much; the window keeps residuals
@@ -214,7 +220,7 @@ class EngineSettings:
     interval_learned: bool = True
     interval_window_trips: int = 60
     interval_min_trips: int = 10
-    interval_adapt_rate: float = 0.05
+    interval_adapt_rate: float = 0.1
     interval_bias_rate: float = 0.0
     prior_recent_share: float = 0.8
     prior_mass_tau_s: float = 3600.0
