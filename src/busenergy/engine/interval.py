@@ -345,6 +345,10 @@ class IntervalBook:
         and store the route's state."""
         if not self.learned:
             return
+        if getattr(self.store, "load_interval_state", None) is not None:
+            # the stored state is the truth: another process on the same store (a group
+            # worker) may have learned from trips since this one cached it
+            self.routes.pop(route_id, None)
         state = self._route(route_id)
         errors = tuple(float(e) for e in errors_pct)
         lo, hi, calibrated = self.tables(route_id)
