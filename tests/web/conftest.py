@@ -81,6 +81,10 @@ class Live:
     proc: subprocess.Popen[bytes] | None = None
     starts: int = 0
     publishers: list[subprocess.Popen[bytes]] = field(default_factory=list)
+    #: more ``busenergy serve`` options (e.g. ``--read-token``) and the headers its
+    #: readiness probe then needs
+    extra_args: list[str] = field(default_factory=list)
+    headers: dict[str, str] = field(default_factory=dict)
 
     @property
     def url(self) -> str:
@@ -103,6 +107,7 @@ class Live:
             str(STALE_AFTER_S),
             "--keepalive",
             "2",
+            *self.extra_args,
         ]
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
@@ -111,7 +116,8 @@ class Live:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"busenergy serve exited: {self.log.read_text()[-2000:]}")
             try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
+                r = httpx.get(f"{self.url}/healthz", headers=self.headers, timeout=1.0)
+                if r.status_code == 200:
                     return
             except httpx.HTTPError:
                 pass

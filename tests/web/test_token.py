@@ -24,48 +24,6 @@ pytestmark = pytest.mark.slow
 TOKEN = secrets.token_urlsafe(24)
 
 
-class TokenLive(Live):
-    """``busenergy serve`` with ``--read-token``."""
-
-    def start(self) -> None:
-        import sys
-        import time
-
-        self.starts += 1
-        cmd = [
-            sys.executable,
-            "-m",
-            "tests.web.serve_web",
-            "serve",
-            "--routes",
-            str(self.fleet.routes),
-            "--store",
-            str(self.fleet.store),
-            "--listen",
-            f"127.0.0.1:{self.port}",
-            "--keepalive",
-            "2",
-            "--read-token",
-            TOKEN,
-        ]
-        with self.log.open("ab") as log:
-            self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"busenergy serve exited: {self.log.read_text()[-2000:]}")
-            try:
-                r = httpx.get(
-                    f"{self.url}/healthz", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=1
-                )
-                if r.status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        raise TimeoutError(f"busenergy serve did not answer within 30 s: {self.log}")
-
-
 @pytest.fixture(scope="module")
 def guarded(fleet: Any, tmp_path_factory: pytest.TempPathFactory, browser: Any) -> Iterator[Live]:
     tmp = tmp_path_factory.mktemp("token")
@@ -73,7 +31,13 @@ def guarded(fleet: Any, tmp_path_factory: pytest.TempPathFactory, browser: Any) 
     copy.write_bytes(fleet.store.read_bytes())
     from dataclasses import replace
 
-    server = TokenLive(replace(fleet, store=copy), free_port(), tmp / "serve.log")
+    server = Live(
+        replace(fleet, store=copy),
+        free_port(),
+        tmp / "serve.log",
+        extra_args=["--read-token", TOKEN],
+        headers={"Authorization": f"Bearer {TOKEN}"},
+    )
     server.start()
     with (tmp / "publish.log").open("wb") as log:
         pub = subprocess.Popen(
