@@ -192,10 +192,16 @@ def test_public_data_option_rebuilds_the_same_routes(tmp_path, public_fixtures):
     rebuilt = _simulate_bt(tmp_path / "rebuilt", "--public-data", str(public_fixtures))
     assert packaged.exit_code == 0, packaged.output
     assert rebuilt.exit_code == 0, rebuilt.output
-    for name in ("telemetry.csv", "truth.csv", "routes.toml", "ATTRIBUTION.txt"):
+    for name in ("routes.toml", "ATTRIBUTION.txt"):
         assert (tmp_path / "packaged" / name).read_bytes() == (
             tmp_path / "rebuilt" / name
         ).read_bytes(), name
+    # The same simulation to 1e-9: the geometry built from the raw files may differ in the
+    # last bits on another machine (its maths library), and the simulated signals with it.
+    for name in ("telemetry.csv", "truth.csv"):
+        a = pd.read_csv(tmp_path / "packaged" / name)
+        b = pd.read_csv(tmp_path / "rebuilt" / name)
+        pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-9, atol=1e-9, obj=name)
 
 
 def test_public_data_folder_without_the_files_is_a_clear_error(tmp_path):

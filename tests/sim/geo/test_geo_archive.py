@@ -1,6 +1,7 @@
 """Geometry archives: exact round trip, deterministic bytes, and the packaged built-ins
 against the routes built from the raw-data extracts in tests/fixtures/public."""
 
+from dataclasses import replace
 from importlib import resources
 
 import numpy as np
@@ -49,14 +50,24 @@ def test_not_an_archive_is_refused(tmp_path):
 def test_packaged_routes_are_the_ones_built_from_the_raw_data(pair, build, public_fixtures):
     # The package data was written by scripts/build_builtin_routes.py from the full public
     # files; the extracts in tests/fixtures/public (scripts/make_test_fixtures.py) hold
-    # everything those routes touch, so building from them must give the same bits. A
-    # failure means the readers or the route builders changed: regenerate the package data
-    # (docs/development.md) and say so in the changelog.
+    # everything those routes touch, so building from them must give the same routes: to
+    # 1e-9 (the last bits of sin/atan2/exp differ between machines' maths libraries; seen:
+    # 4e-12 m of elevation). A failure means the readers or the route builders changed:
+    # regenerate the package data (docs/development.md) and say so in the changelog.
     packaged = packaged_geometry(pair)
     built = build(public_fixtures)
     assert list(packaged) == list(built)
     for rid in built:
-        assert geometries_equal(packaged[rid], built[rid]), rid
+        assert geometries_equal(packaged[rid], built[rid], rtol=1e-9, atol=1e-9), rid
+
+
+def test_a_tolerance_admits_last_bit_differences_only():
+    a, _ = synthetic_route_pair("T9", length_m=1500.0, seed=4)
+    nudged = replace(a, elevation_m=a.elevation_m * (1.0 + 1e-13))
+    moved = replace(a, elevation_m=a.elevation_m + 1e-6)
+    assert not geometries_equal(a, nudged)
+    assert geometries_equal(a, nudged, rtol=1e-9, atol=1e-9)
+    assert not geometries_equal(a, moved, rtol=1e-9, atol=1e-9)
 
 
 def test_packaged_archives_carry_their_licences():

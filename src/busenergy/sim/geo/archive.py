@@ -173,17 +173,30 @@ def packaged_geometry(pair: str) -> dict[str, RouteGeometry]:
     return read_geometry_archive(data)
 
 
-def geometries_equal(a: RouteGeometry, b: RouteGeometry) -> bool:
-    """True when two routes are identical: same bits in every array, same stops and text."""
-    return (a.route_id, a.name, a.attribution, a.stops) == (
-        b.route_id,
-        b.name,
-        b.attribution,
-        b.stops,
-    ) and all(
-        np.array_equal(getattr(a, f), getattr(b, f)) and getattr(a, f).shape == getattr(b, f).shape
-        for f in ARRAY_FIELDS
-    )
+def geometries_equal(
+    a: RouteGeometry, b: RouteGeometry, rtol: float = 0.0, atol: float = 0.0
+) -> bool:
+    """True when two routes are the same: same stops and text, and every array of the same
+    shape with the same bits (default), or within ``atol + rtol * |b|`` element-wise.
+
+    A tolerance is for routes built on different machines: the builders' trigonometry and
+    exponentials come from the machine's maths library and numpy's CPU-specific kernels,
+    which may differ in the last bit.
+    """
+    if (a.route_id, a.name, a.attribution, a.stops) != (b.route_id, b.name, b.attribution, b.stops):
+        return False
+    for f in ARRAY_FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        if x.shape != y.shape:
+            return False
+        same = (
+            np.array_equal(x, y)
+            if rtol == 0.0 and atol == 0.0
+            else np.allclose(x, y, rtol=rtol, atol=atol, equal_nan=True)
+        )
+        if not same:
+            return False
+    return True
 
 
 __all__ = [
