@@ -15,6 +15,12 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 
+# Imported here, at collection, not lazily inside the fixture: pytest rewrites schemathesis'
+# modules (it is a pytest plugin) as they are imported, and CPython 3.11.7's compile() can
+# fail with "AST constructor recursion depth mismatch" (python/cpython#106905) when that
+# happens deep in a test's stack with other tests' threads still running (seen once).
+from schemathesis.specs.openapi.schemas import OpenApiSchema  # noqa: F401
+
 from busenergy.service import FleetService
 from busenergy.service.api import create_app
 from busenergy.store.memory import MemoryStore
