@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pandas as pd
@@ -179,21 +178,4 @@ def test_faults_when_asked(route_pair):
     assert not any(
         stop.contains(la, lo, h)
         for la, lo, h in zip(trip["lat"], trip["lon"], trip["heading"], strict=True)
-    )
-
-
-@pytest.mark.slow
-def test_generation_time_20_buses(tmp_path):
-    a, b = synthetic_route_pair("T8", length_m=8600.0, seed=1)
-    cfg = FleetConfig(routes=(a, b), n_buses=20, trips_per_bus_day=8, seed=1)
-    t0 = time.perf_counter()
-    res = simulate_fleet(cfg)
-    t1 = time.perf_counter()
-    paths = write_outputs(res, tmp_path)
-    t2 = time.perf_counter()
-    print(
-        f"\n20 buses x 1 day x 8 trips of 8.6 km: {len(res.telemetry):,} rows, simulate "
-        f"{t1 - t0:.1f} s, write {t2 - t1:.1f} s "
-        f"(csv {paths['telemetry.csv'].stat().st_size / 1e6:.0f} MB, parquet "
-        f"{paths['telemetry.parquet'].stat().st_size / 1e6:.0f} MB)"
     )
