@@ -107,9 +107,12 @@ def test_usual_days_with_drivetrain(line_401_drivetrain):
 
 @pytest.mark.slow
 def test_with_drivetrain_and_no_bound_the_early_forecast_is_worse(line_401_drivetrain, tmp_path):
-    # the defect as it was: both corrections trusted fully from the first sample
+    # the defect as it was: both corrections trusted fully from the first sample (no
+    # confidence blend, no ramps)
     case, _tmp = line_401_drivetrain
     no_ramps = EngineSettings(
+        mass_half_share=0.0,
+        aux_half_share=0.0,
         mass_ramp_from_share=0.0,
         mass_ramp_to_share=0.0,
         aux_ramp_from_share=0.0,
@@ -172,11 +175,19 @@ def test_charging_inside_trips_is_left_out_of_the_scoring(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 8 open: 401 seed 11, 10 % (and B 25 %)")
 def test_drivetrain_guarantee_on_seed_11(tmp_path):
     # benchmarks/battery_only.py --route 401 --faults none --buses 3 --days 4 --seed 11
-    # --rates 10: 401-A 10 % mean 4.51 vs 3.94 % pre-trip, worst 10.21 vs 8.40 %; 401-B
-    # 10 % 4.04 vs 3.04 %, 25 % 4.32 vs 3.04 % (issue8-split: not fixed)
+    # --rates 10. Was a strict xfail: with the ramps alone (no confidence blend: half
+    # shares 0) 401-A 10 % mean 4.42 vs 3.94 % pre-trip, worst 9.50 vs 8.40 %; 401-B 10 %
+    # 3.98 vs 3.04 %, 25 % 4.32 vs 3.04 %. At 10-25 % of the trip the filters read mass
+    # 15.7-21.1 t and aux gain 0.46-1.19 (final: 19.1-19.3 t +- 0.6 t, 0.89-0.91): the
+    # early ratio is several times noisier than the trip-to-trip spread, so the remainder
+    # now blends it with the trip's prior by their variances (mass_half_share,
+    # aux_half_share: w = x^2 / (x^2 + h^2)).
     case = _simulate("401", "none", 3, 4, 11, tmp_path)
     errors = _study(case, tmp_path, 10.0)
     assert violations(errors) == [], direction_table(errors).to_string()
+    ramps_only = EngineSettings(mass_half_share=0.0, aux_half_share=0.0)
+    (tmp_path / "ramps_only").mkdir()
+    errors = _study(case, tmp_path / "ramps_only", 10.0, ramps_only)
+    assert violations(errors), direction_table(errors).to_string()

@@ -100,9 +100,17 @@ class EngineSettings:
         power alone, aux gain) move it away from the normative remainder with weight
         x^2 / (x^2 + h^2), x = the reference energy so far the filter has learned from as a
         share of the trip's; h is this value: the share at which the evidence weighs as
-        much as the normative estimate. 0 trusts the filters fully (before issue 8). The
-        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz).
-        With drive-train data both are 0: the ramps below do better there [1].
+        much as the normative estimate (the trip's prior: the departure prior's mass and
+        gain). 0 trusts the filters fully (before issue 8). The battery-only value comes
+        from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz). With drive-train data
+        (mass and aux 0.7, before 0: the ramps below alone) h = sigma_e / (sigma_theta
+        psi_tot) read on line 401 seed 11: the trip-to-trip spread of the final mass and
+        gain is 3.3 / 4.4 %, the filters' reading at 10-75 % of the trip lies 5.5-2.4 % /
+        19-2.3 % from it, h 0.2-0.6 / 0.35-0.45. Chosen among 0.3 / 0.5 / 0.7 (and mass 0.5,
+        aux 0.8) with ``benchmarks/battery_only.py --faults none`` on line 401 seeds 3, 7,
+        11 (7 also at 1 Hz), BT seed 8 and CNS-130 seeds 7, 8: guarantee failures 7 -> 0;
+        held out (401 seed 13 at 10 and 1 Hz, BT seed 12) 7 -> 0; ``make demo`` scenario
+        3 forecast at 10 / 25 / 50 % 4.13 / 4.04 / 3.32 -> 3.76 / 3.14 / 3.08 % [1].
     mass_ramp_from_share, mass_ramp_to_share, aux_ramp_from_share, aux_ramp_to_share : float
         (issue 8) With drive-train data a correction of the remainder (mass, aux gain)
         also waits for a minimum of evidence: its weight is multiplied by 0 up to the
@@ -181,9 +189,9 @@ class EngineSettings:
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
     reliability_floor_share: float = 1.0
-    mass_half_share: float = 0.0
+    mass_half_share: float = 0.7
     battery_only_half_share: float = 0.8
-    aux_half_share: float = 0.0
+    aux_half_share: float = 0.7
     mass_ramp_from_share: float = 0.05
     mass_ramp_to_share: float = 0.15
     aux_ramp_from_share: float = 0.1
