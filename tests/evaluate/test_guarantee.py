@@ -4,8 +4,10 @@ Per direction, on the validation day: the mean end-of-trip forecast error at 10,
 75 and 90 % of the distance is no worse than the mean pre-trip (offline) error, and the
 worst trip's no worse than the worst pre-trip error. Cases: the issue's reproduction
 (BT, hilly, both directions, battery power only, at 10 Hz and thinned to 1 Hz) and the
-simulator's usual days (line 401 with drive-train data, two seeds), where the 10 % point
-needed the drive-train evidence ramps (``EngineSettings.mass_ramp_from_share`` ...).
+simulator's usual days (line 401 with drive-train data, three seeds), where the 10 % and
+25 % points needed the remainder's corrections bounded by their confidence
+(``EngineSettings.mass_half_share``, ``aux_half_share``; the evidence ramps
+``mass_ramp_from_share`` ... alone left seed 11 failing).
 ``benchmarks/battery_only.py`` prints the same tables.
 """
 
