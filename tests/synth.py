@@ -21,11 +21,23 @@ M_PER_DEG_LAT = 111_195.0
 M_PER_DEG_LON = M_PER_DEG_LAT * math.cos(math.radians(LAT0))
 
 
-def route_set(length_m: float = 3000.0, unladen_mass_kg: float = 19000.0) -> RouteSet:
-    """Routes T-A (west) and T-B (east) with zones at both terminals."""
+def route_set(
+    length_m: float = 3000.0,
+    unladen_mass_kg: float = 19000.0,
+    mean_load_kg: float | None = None,
+) -> RouteSet:
+    """Routes T-A (west) and T-B (east) with zones at both terminals (``mean_load_kg``:
+    the routes file's optional key, default the package's)."""
     lon1 = LON0 - length_m / M_PER_DEG_LON
-    a = Route("T-A", "test west", unladen_mass_kg, Zone(LAT0, LON0, 270.0), Zone(LAT0, lon1, 270.0))
-    b = Route("T-B", "test east", unladen_mass_kg, Zone(LAT0, lon1, 90.0), Zone(LAT0, LON0, 90.0))
+    extra = {} if mean_load_kg is None else {"mean_load_kg": mean_load_kg}
+    a = Route(
+        "T-A", "test west", unladen_mass_kg, Zone(LAT0, LON0, 270.0), Zone(LAT0, lon1, 270.0),
+        extra=dict(extra),
+    )
+    b = Route(
+        "T-B", "test east", unladen_mass_kg, Zone(LAT0, lon1, 90.0), Zone(LAT0, LON0, 90.0),
+        extra=dict(extra),
+    )
     return RouteSet((a, b))
 
 

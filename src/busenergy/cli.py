@@ -185,7 +185,7 @@ def profile_build(
         out.print(
             f"built base profile of route {route} from {prof.trip_count} trips "
             f"({prof.length_m:.0f} m, grid {result.grid_step_m:.2f} m, "
-            f"normative {prof.normative_kwh(route_set.get(route).unladen_mass_kg):.2f} kWh)"
+            f"normative {prof.normative_kwh(prof.mass_kg):.2f} kWh)"
         )
         skipped = prof.provenance.get("skipped") or []
         if skipped:
@@ -248,7 +248,7 @@ def profile_prior(
         prof = build_prior_profile(r, bus_type=bus_type, n_trips=trips, seed=seed)
         with open_store(store) as st:
             st.save_profile(prof)
-        normative = prof.normative_kwh(r.unladen_mass_kg)
+        normative = prof.normative_kwh(prof.mass_kg)
         out.print(
             f"stored prior profile of route {route}: {prof.trip_count} simulated trips, "
             f"{prof.length_m:.0f} m, normative {normative:.2f} kWh"

@@ -78,27 +78,57 @@ def test_forecast_converges_to_the_trip_energy(day):
     assert np.all(np.diff(pred.groupby("trip")["distance"].apply(np.array).iloc[0]) >= 0)
 
 
-def test_mass_estimate_follows_the_load():
-    """Trips of known masses: the mass estimate ranks and scales with the true mass.
+def test_mass_estimate_is_the_real_mass():
+    """Trips of known masses: the mass estimate is the bus's real mass (issue 12 point 1).
 
-    The base profile's RCI is referred to the unladen 19,000 kg, learned from trips of
-    mean mass M, so the estimate tends to 19,000 * m_true / M (SYSTEM.md 4.16).
+    Profiles are per kg of real mass; the base profile's trips are taken at the routes
+    file's unladen mass plus mean load. With that mean load right (here the training
+    trips' true mean), the estimate tends to the true mass, not (as before issue 12) to
+    19,000 * m_true / M.
     """
     masses = (19500.0, 19500.0, 25000.0, 25000.0)
     day = make_day(n_trips=8, seed=4, mass_kg=masses)
-    routes = route_set()
+    # T-A trips are trips 0, 2, 4, 6 of the day: 19.5 t, 25 t, 19.5 t, 25 t
+    true = np.array([masses[k % 4] for k in (0, 2, 4, 6)])
+    routes = route_set(mean_load_kg=float(true.mean()) - 19000.0)
     store = MemoryStore()
     build_profile(table(day), routes, "T-A", store)
+    assert store.load_profile("T-A", "base").mass_kg == pytest.approx(true.mean())
     result = replay(table(day), routes, store, EngineSettings(learning=False))
     pred = result.predictions
     final = pred[pred.route_id == "T-A"].groupby("trip")["mass_kg"].last()
-    # T-A trips are trips 0, 2, 4, 6 of the day: 19.5 t, 25 t, 19.5 t, 25 t. The mass
-    # also absorbs each trip's driving (top speed differs by +/-1 m/s): 15 % tolerance
-    true = np.array([masses[k % 4] for k in (0, 2, 4, 6)])
-    expect = 19000.0 * true / true.mean()
-    np.testing.assert_allclose(final.to_numpy(), expect, rtol=0.15)
+    # the mass also absorbs each trip's driving (top speed differs by +/-1 m/s): 15 %
+    np.testing.assert_allclose(final.to_numpy(), true, rtol=0.15)
     heavy, light = final.to_numpy()[1::2], final.to_numpy()[0::2]
     assert heavy.min() > light.max()
+
+
+def test_learning_does_not_move_the_mass_scale():
+    """Updated profiles learn the route, not the recent loads (issue 12 point 1).
+
+    Before, a trip profile's RCI was divided by the estimated mass and multiplied back
+    by the profile's mass when averaged, so two heavy trips made the updated profile
+    heavier and the next masses relative to them. Now the updated RCI stays per kg of
+    real mass: its total stays the base's while heavy and light trips alternate, and the
+    profile's reference mass is the weighted mean of the estimated masses.
+    """
+    masses = (19500.0, 19500.0, 25000.0, 25000.0)
+    day = make_day(n_trips=16, seed=4, mass_kg=masses)
+    true_a = np.array([masses[k % 4] for k in range(0, 16, 2)])
+    routes = route_set(mean_load_kg=float(true_a.mean()) - 19000.0)
+    store = MemoryStore()
+    build_profile(table(day), routes, "T-A", store)
+    base = store.load_profile("T-A", "base")
+    result = replay(table(day), routes, store, EngineSettings())
+    updated = store.load_profile("T-A", "updated")
+    assert updated.provenance["trip_ids"]  # the route was updated
+    # per kg drive energy within 3 % of the base's (the driving noise of a few trips)
+    assert updated.drive_kwh_per_kg == pytest.approx(base.drive_kwh_per_kg, rel=0.03)
+    assert updated.mass_kg == pytest.approx(true_a.mean(), rel=0.05)
+    a = result.trips[result.trips.route_id == "T-A"]  # in departure order
+    assert list(a["profile"])[-4:] == ["updated"] * 4
+    # the last trips, on updated profiles, still estimate the real masses
+    np.testing.assert_allclose(a["mass_kg"].to_numpy()[-4:], true_a[-4:], rtol=0.15)
 
 
 def test_learning_updates_profile_every_second_trip(day):

@@ -19,7 +19,9 @@ def test_unhealthy_update_is_not_stored_and_is_counted(monkeypatch):
     build_profile(table_from_frame(day), routes, "T-A", store)
     base = store.load_profile("T-A", "base")
 
-    def broken_update(profiles, route_id, mass_kg, previous=None, previous_weight=0.0):
+    def broken_update(profiles, route_id, mass_kg=None, previous=None, previous_weight=0.0):
+        # (issue 12 point 1) the learner leaves the mass to updated_profile (None)
+        mass_kg = profiles[0].mass_kg if mass_kg is None else mass_kg
         n = 10
         return RouteProfile(
             route_id,

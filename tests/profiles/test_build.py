@@ -211,18 +211,37 @@ def test_average_two_trips_of_different_length_and_mass() -> None:
     a = trip_profile(make_record(1000.0, rci_m_s2=0.5, trip_id="a"), 10.0)
     b = trip_profile(make_record(1100.0, rci_m_s2=0.6, mass_kg=20000.0, trip_id="b"), 10.0)
     avg = average_profiles([a, b], "401-A", "base", mass_kg=M0)
-    # by hand: E_a = 0.5*19000*1000 = 9.5e6 J, E_b = 0.6*20000*1100 = 13.2e6 J, mean 11.35e6 J
-    # over the mean length 1050 m for 19000 kg: RCI = 11.35e6 / (19000*1050) = 0.568922 m/s^2
-    assert avg.length_m == 1050.0 and avg.trip_count == 2
-    assert_allclose(avg.drive_energy_per_kg_j_kg[-1] * M0, 11.35e6, rtol=1e-12)
-    assert_allclose(avg.rci_m_s2[1:], 11.35e6 / (M0 * 1050.0), rtol=1e-9)
+    # (issue 12 point 1) RCI is per kg of each trip's real mass and averaged as it is, by
+    # hand: e_a = 0.5*1000 = 500 J/kg, e_b = 0.6*1100 = 660 J/kg, mean 580 J/kg over the
+    # mean length 1050 m: RCI = 580 / 1050 = 0.552381 m/s^2, whatever the masses (before,
+    # the energies were averaged and divided by 19,000 kg: 11.35e6 / (19000*1050))
+    assert avg.length_m == 1050.0 and avg.trip_count == 2 and avg.mass_kg == M0
+    assert_allclose(avg.drive_energy_per_kg_j_kg[-1], 580.0, rtol=1e-12)
+    assert_allclose(avg.rci_m_s2[1:], 580.0 / 1050.0, rtol=1e-9)
     assert_allclose(avg.duration_s, (100.0 + 110.0) / 2, rtol=1e-12)
     assert_allclose(avg.measured_kwh, (a.measured_kwh + b.measured_kwh) / 2, rtol=1e-12)
     assert avg.provenance["trip_ids"] == ["a", "b"]
-    # each input alone, moved onto the common grid, keeps its own energy
-    for p, e in ((a, 9.5e6), (b, 13.2e6)):
+    # without a mass the result's reference mass is the inputs' mean real mass
+    assert average_profiles([a, b], "401-A", "base").mass_kg == pytest.approx((M0 + 2e4) / 2)
+    # each input alone, moved onto the common grid, keeps its own energy per kg
+    for p, e in ((a, 500.0), (b, 660.0)):
         one = average_profiles([p], "401-A", "base", mass_kg=M0, length_m=1050.0, grid_step_m=7.0)
-        assert_allclose(one.drive_energy_per_kg_j_kg[-1] * M0, e, rtol=1e-12)
+        assert_allclose(one.drive_energy_per_kg_j_kg[-1], e, rtol=1e-12)
+
+
+def test_updated_profile_keeps_the_route_not_the_load() -> None:
+    """(issue 12 point 1) Two heavy trips of the same route (RCI 0.5 per kg of real mass,
+    their masses estimated right) leave the updated RCI at 0.5; only the reference mass
+    follows the load: the weighted mean of the previous profile's and the trips' masses."""
+    base = trip_profile(make_record(1000.0, rci_m_s2=0.5, trip_id="base"), 10.0)
+    heavy = [
+        trip_profile(make_record(1000.0, rci_m_s2=0.5, mass_kg=25000.0, trip_id=k), 10.0)
+        for k in ("h1", "h2")
+    ]
+    up = updated_profile(heavy, "401-A", previous=base, previous_weight=3.0)
+    assert_allclose(up.rci_m_s2[1:], 0.5, rtol=1e-9)
+    assert up.mass_kg == pytest.approx((3 * M0 + 2 * 25000.0) / 5)
+    assert up.normative_kwh(25000.0) == pytest.approx(25000.0 * 500.0 / 3.6e6 + up.aux_kwh)
 
 
 def test_average_profiles_rejects_empty() -> None:

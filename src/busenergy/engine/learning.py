@@ -232,7 +232,11 @@ class Learner:
         chosen = pending[-self.trips_per_update :]
         ids = [trip_id for trip_id, _ in pending]
         current = self.profiles.active(route_id)
-        mass = current.profile.mass_kg if current is not None else mass_kg
+        # (issue 12 point 1) RCI is per kg of real mass: the update averages it as it is,
+        # and its reference mass is the weighted mean of the previous profile's and the
+        # trips' estimated masses (the typical real mass of what it learned from); without
+        # a previous profile (the source's average of two), the trips' mean
+
         weight = (
             float(min(current.profile.trip_count, self.history_trips))
             if current is not None
@@ -242,7 +246,6 @@ class Learner:
             profile = average_updated(
                 [p for _, p in chosen],
                 route_id=route_id,
-                mass_kg=mass,
                 previous=current.profile if current else None,
                 previous_weight=weight,
             )

@@ -8,7 +8,7 @@ takes the result from its state arrays (``F_MASS0``, ``F_GAIN0``). After each tr
 :class:`RecentState`. Pure functions: state in, state out.
 
 The model (our call). The last trip's corrections - its final mass as a share of its
-route's reference (unladen) mass, and its final auxiliary gain - say something about the
+trip's reference mass, and its final auxiliary gain - say something about the
 next trip of the same bus: a cold morning makes the heating work on every trip, a rush
 hour loads consecutive trips alike. What they say fades with the time between the trips.
 The prior deviation from the reference is the last deviation times a weight
@@ -18,17 +18,21 @@ The prior deviation from the reference is the last deviation times a weight
 ``gap`` the time from the last trip's end to this trip's departure [s], ``tau`` a decay
 time per quantity [s] and ``share`` the part of a trip's deviation that, on average,
 carries over to the next trip right away (the rest is the trip's own: driving, traffic,
-a door held open) [1]. share = 0 switches the prior off (the source's start: the unladen
+a door held open) [1]. share = 0 switches the prior off (the source's start: the reference
 mass and gain 1). A gap that is negative (data replayed out of order) or not finite, or a
 last trip without a usable estimate, gives w = 0.
 
-The pre-trip ("normative") estimate stays the source's (the profile at the unladen mass,
+The pre-trip ("normative") estimate stays the source's (the profile at its reference mass,
 gain 1): planning compares trips' measured energy with it (day factors, spread bands).
 The estimate from the prior is the trip's first projection: at departure the remainder
 is ``m0 * total RCI integral + n0 * reference aux energy``.
 
-Units: mass as a ratio to the route's reference mass, so that a bus alternating between
+Units: mass as a ratio to the trip's reference mass, so that a bus alternating between
 two directions (two profiles, each referred to its own mass) carries its load across.
+(issue 12 point 1) Profiles are per kg of real mass and the reference mass is the active
+profile's ``mass_kg``: the typical real mass of the trips it was learned from (the routes
+file's unladen mass plus mean load for a base profile), so the ratio is the bus's load
+against the route's usual load.
 """
 
 from __future__ import annotations
@@ -149,7 +153,8 @@ def departure_prior(
     Parameters
     ----------
     reference_mass_kg : float
-        The route's reference mass theta0 (the unladen mass of SYSTEM.md 6) [kg].
+        The trip's reference mass theta0 (the unladen mass of SYSTEM.md 6 in the source;
+        here the active profile's reference mass, issue 12 point 1) [kg].
     mass_p0, gain_p0 : float
         The estimator's initial variances [kg^2], [1].
     recent : RecentState
@@ -220,7 +225,7 @@ def recent_after_trip(
     mass_kg : float
         The trip's final mass estimate [kg].
     reference_mass_kg : float
-        Its route's reference mass [kg].
+        The reference mass its prior was for (its ``departure_prior``'s) [kg].
     aux_gain : float
         The trip's final aux gain [1].
     charged : bool

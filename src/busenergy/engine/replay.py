@@ -392,7 +392,7 @@ def build_profile(
             facts,
             spill.records({f.key for f in facts}),
             route_id=route_id,
-            unladen_mass_kg=route.unladen_mass_kg,
+            unladen_mass_kg=route.reference_mass_kg,
             grid_step_m=grid_step_m,
             provenance=prov,
         )

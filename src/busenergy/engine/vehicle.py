@@ -24,7 +24,7 @@ import numpy as np
 
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
-from busenergy.engine.learning import Learner, RouteProfiles
+from busenergy.engine.learning import ActiveProfile, Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.estimators import get_estimator
@@ -166,6 +166,7 @@ class _Trip:
         "prev_psi_a_kwh",
         "charged_j",
         "prev_stand",
+        "mass_ref_kg",
     )
 
     def __init__(
@@ -192,6 +193,10 @@ class _Trip:
         self.rec_d = array("f")
         self.rec_ed = array("f")
         self.rec_ea = array("f")
+        # (issue 12 point 1) the reference mass the trip's prior and normative are for: the
+        # active profile's (the typical real mass of the trips it was learned from), the
+        # routes file's unladen mass plus mean load without a profile [kg]
+        self.mass_ref_kg = mass[0]
         self.reanchor(anchor, mass, gain)
         if lookup is not None:
             self.psi_tab = lookup.psi_drive_kwh_kg
@@ -290,6 +295,7 @@ class _Trip:
             "prev_psi_a_kwh": self.prev_psi_a_kwh,
             "charged_j": self.charged_j,
             "prev_stand": self.prev_stand,
+            "mass_ref_kg": self.mass_ref_kg,
         }
 
     def set_state(
@@ -338,6 +344,7 @@ class _Trip:
         self.stand_ref_kwh = float(state["stand_ref_kwh"])
         self.prev_eb_j = float(state["prev_eb_j"])
         self.prev_psi_a_kwh = float(state["prev_psi_a_kwh"])
+        self.mass_ref_kg = float(state["mass_ref_kg"])
         self.charged_j = float(state["charged_j"])
         self.prev_stand = float(state["prev_stand"])
         self.rec_t = rec_t
@@ -889,15 +896,21 @@ class VehicleEngine:
         # a restart begins again from the trip's own prior
         trip.reanchor(snap, (trip.mass0_kg, self._drive_p0), (trip.gain0, self._aux_p0))
 
-    def _drive_theta0_for(self, route: Route) -> float:
-        # theta0 = the route's unladen mass (19,000 kg in the source)
-        return route.unladen_mass_kg if self._drive_theta0 is None else self._drive_theta0
+    def _drive_theta0_for(self, route: Route, active: ActiveProfile | None) -> float:
+        # theta0 = the reference mass (19,000 kg, the unladen mass, in the source). (issue
+        # 12 point 1) Profiles are per kg of real mass: theta0 is the active profile's
+        # reference mass (the typical real mass of the trips it was learned from), the
+        # routes file's unladen mass plus mean load without a profile
+        if self._drive_theta0 is not None:
+            return self._drive_theta0
+        return active.profile.mass_kg if active is not None else route.reference_mass_kg
 
     def _start_trip(self, route: Route, anchor: tuple[float, float, float, float, float]) -> None:
         self._anchor = (math.nan, math.nan, math.nan, math.nan, math.nan)
         active = self.profiles.active(route.id)
+        reference_kg = self._drive_theta0_for(route, active)
         start = prior.departure_prior(
-            self._drive_theta0_for(route),
+            reference_kg,
             self._drive_p0,
             self._aux_p0,
             self.recent,
@@ -911,7 +924,7 @@ class VehicleEngine:
             lookup, kind = active.lookup, active.kind
             # the source's offline estimate (unladen mass, gain 1), the planners'
             # reference; the trip's first projection is the estimate from its prior
-            normative = active.profile.normative_kwh(route.unladen_mass_kg)
+            normative = active.profile.normative_kwh(reference_kg)
             # PROFILE_OK: the profile in use is healthy and no newer one of the route had
             # to be passed over as corrupt or unhealthy (the trip runs on a fallback then)
             profile_ok = not active.skipped and active.profile.healthy
@@ -930,6 +943,7 @@ class VehicleEngine:
             (start.mass_kg, start.mass_p),
             (start.aux_gain, start.aux_gain_p),
         )
+        trip.mass_ref_kg = reference_kg
         if profile_ok:
             trip.checks = _ALWAYS | ck.PROFILE_OK
         if not self.has_drivetrain:
@@ -1036,7 +1050,7 @@ class VehicleEngine:
             trip.lookup is not None,
             self.has_drivetrain,
             mass_kg,
-            self._drive_theta0_for(trip.route),
+            trip.mass_ref_kg,
             gain,
             charged=CHARGING in summary.flags.split(";"),
         )
@@ -1062,7 +1076,7 @@ class VehicleEngine:
                 route_id=trip.route.id,
                 vehicle_id=self.vehicle_id,
                 trip_id=trip.trip_id,
-                mass_kg=trip.mass_kg if trip.lookup is not None else trip.route.unladen_mass_kg,
+                mass_kg=trip.mass_kg if trip.lookup is not None else trip.route.reference_mass_kg,
                 has_drivetrain=self.has_drivetrain,
             )
         except ValueError:

@@ -6,7 +6,7 @@ From the SoC now, each remaining leg takes, in order:
   ``projected_kwh - measured_kwh`` of its latest prediction (never below 0);
 - for each **planned trip**: the pre-trip estimate from the route's reference profile,
   ``mass_kg * drive_kwh_per_kg + aux_energy(planned duration)`` (the normative drive energy
-  at the route's unladen mass, the auxiliaries over the *planned* duration, growing with the
+  at the profile's reference mass, the auxiliaries over the *planned* duration, growing with the
   profile's mean auxiliary power past the reference duration);
 - the **deadhead** before a leg: ``deadhead_km * kWh/km`` (a setting, else the mean
   kWh/km of the route's energy map at the same mass);
@@ -208,7 +208,8 @@ class RouteBasis:
     profile : RouteProfile
         The route's active reference profile.
     mass_kg : float
-        Mass of the pre-trip estimate (the route's unladen mass, as the engine uses) [kg].
+        Mass of the pre-trip estimate (the profile's reference mass, as the engine uses:
+        profiles are per kg of real mass, issue 12 point 1) [kg].
     spread : Spread
         Past trips' spread.
     """
@@ -596,14 +597,14 @@ def bases_from_store(
     settings: PlanSettings,
 ) -> tuple[dict[str, RouteBasis], list[str]]:
     """The :class:`RouteBasis` of each route from a store: its active profile (updated,
-    else base, else prior), the routes file's unladen mass, the spread of the store's trips
+    else base, else prior), its reference mass, the spread of the store's trips
     (``list_trips`` when the store has it). Also the problems of the routes left out."""
     bases: dict[str, RouteBasis] = {}
     problems: list[str] = []
     lister = getattr(store, "list_trips", None)
     for rid in sorted(set(route_ids)):
         try:
-            route = routes.get(rid)
+            routes.get(rid)  # an unknown route raises, naming the known ones
             choice, skipped = choose_profile(
                 lambda kind, rid=rid: store.load_profile(rid, kind),  # type: ignore[misc]
                 rid,
@@ -616,7 +617,7 @@ def bases_from_store(
                 )
             trips: list[TripSummary] = lister(rid) if lister is not None else []
             bases[rid] = RouteBasis(
-                choice.profile, route.unladen_mass_kg, trip_spread(trips, rid, settings)
+                choice.profile, choice.profile.mass_kg, trip_spread(trips, rid, settings)
             )
         except BusEnergyError as exc:
             problems.append(str(exc))

@@ -17,7 +17,12 @@ over (distance_m[i-1], distance_m[i]], ``rci_m_s2[0] == 0``; ``time_s[i]`` is wh
 point i is reached; ``aux_power_w[i]`` is the mean auxiliary power over
 (time_s[i-1], time_s[i]] (``aux_power_w[0]`` repeats the first interval's value).
 RCI is computed as the drive-energy increment per grid step divided by mass and step
-(SYSTEM.md 3, our call): no division by a near-zero speed.
+(SYSTEM.md 3, our call): no division by a near-zero speed. The mass is the bus's real mass
+(issue 12 point 1, SYSTEM.md 8): the routes file's unladen mass plus its mean load for the
+trips of a base profile, the trip's estimated mass for a stored trip profile. RCI is
+then a property of the route, and averaging profiles averages RCI as it is; a profile's
+``mass_kg`` is its reference mass, the typical real mass of the trips it was learned from
+(the mass its normative estimate is for).
 """
 
 from __future__ import annotations
@@ -73,8 +78,8 @@ class TripRecord:
     route_id, vehicle_id, trip_id : str
         Route, bus and trip identifiers.
     mass_kg : float
-        Mass to compute RCI with (unladen mass for a base profile, the estimated mass for
-        a stored trip profile), > 0 [kg].
+        Real mass to compute RCI with (unladen mass plus the routes file's mean load for a
+        base profile, the estimated mass for a stored trip profile), > 0 [kg].
     has_drivetrain : bool
         False when the bus reports no drive-train voltage/current: the record's builder then
         puts the battery energy into ``drive_energy_j`` and zeros into ``aux_energy_j``, so
@@ -411,12 +416,17 @@ def _common_grid(
 
 
 def _on_grid(
-    profile: RouteProfile, grid: FloatArray, step: float, length: float, mass_kg: float
+    profile: RouteProfile, grid: FloatArray, step: float, length: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """A profile's RCI (for ``mass_kg``), time and aux power on a common grid."""
+    """A profile's RCI, time and aux power on a common grid.
+
+    RCI is drive energy per metre per kg of the bus's real mass (issue 12 point 1, SYSTEM.md
+    8: a trip profile's RCI is computed with the trip's estimated mass), so it is resampled
+    as it is, whatever mass each profile is for: averaging profiles averages the route, not
+    the loads of the trips.
+    """
     x = profile.distance_m / profile.length_m * length  # normalised; x[-1] == length
-    drive_j = profile.drive_energy_per_kg_j_kg * profile.mass_kg
-    rci = increments_on_grid(x, drive_j, grid) / (mass_kg * step)
+    rci = increments_on_grid(x, profile.drive_energy_per_kg_j_kg, grid) / step
     rci[0] = 0.0
     t = interp_state(x, profile.time_s, grid)
     aux = interp_state(x, profile.aux_power_w, grid)
@@ -436,13 +446,13 @@ def average_profiles(
     profiles: Sequence[RouteProfile],
     route_id: str,
     kind: str,
-    mass_kg: float,
+    mass_kg: float | None = None,
     length_m: float | None = None,
     grid_step_m: float | None = None,
     provenance: dict[str, Any] | None = None,
     weights: Sequence[float] | None = None,
 ) -> RouteProfile:
-    """Average profiles on one common grid, conserving each profile's drive energy.
+    """Average profiles on one common grid, conserving each profile's drive energy per kg.
 
     Parameters
     ----------
@@ -452,9 +462,12 @@ def average_profiles(
         Route of the result.
     kind : str
         Kind of the result: ``base``, ``updated``, ``prior`` or ``trip``.
-    mass_kg : float
-        Mass the result's RCI is for, > 0 [kg]. Each input's drive energy
-        ``E = rci * mass_in * ds`` is converted: ``rci_out = E / (mass_kg * ds)``.
+    mass_kg : float, optional
+        Reference mass of the result, > 0: the real mass its normative estimate is for
+        (:meth:`RouteProfile.normative_kwh`). Every RCI is per kg of real mass (issue 12
+        point 1), so it is averaged as it is and this mass only labels the result;
+        default the weighted mean of the inputs' masses, the typical real mass of the
+        trips averaged [kg].
     length_m : float, optional
         Grid length; default the mean input length. Each input's distance axis is scaled
         to it (energy-conserving) [m].
@@ -478,13 +491,18 @@ def average_profiles(
         If no profiles are given, one has fewer than 2 points, or a parameter is invalid.
     """
     _check_inputs(profiles, "average_profiles")
-    mass = _check_positive("mass_kg", mass_kg)
     w = np.ones(len(profiles)) if weights is None else np.asarray(weights, dtype=np.float64)
     if w.shape != (len(profiles),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
         raise ProfileError(
             f"average_profiles: weights must be {len(profiles)} finite values >= 0 with a "
             f"positive sum, got {list(w)}"
         )
+    mass = _check_positive(
+        "mass_kg",
+        float(np.sum(w * np.array([p.mass_kg for p in profiles])) / w.sum())
+        if mass_kg is None
+        else mass_kg,
+    )
     if length_m is None and weights is not None:
         length_m = float(np.sum(w * np.array([p.length_m for p in profiles])) / w.sum())
     grid, step, length = _common_grid(profiles, length_m, grid_step_m)
@@ -494,7 +512,7 @@ def average_profiles(
     for p, wk in zip(profiles, w.tolist(), strict=True):
         if wk == 0.0:
             continue
-        rci, t, aux = _on_grid(p, grid, step, length, mass)
+        rci, t, aux = _on_grid(p, grid, step, length)
         rci_sum += wk * rci
         t_sum += wk * t
         aux_sum += wk * aux
@@ -591,10 +609,11 @@ def rmse_curve(profiles: Sequence[RouteProfile], baseline_index: int = 0) -> Rms
     RmseCurve
         For k = 1..N, the RMSE between the mean RCI of ``profiles[:k]`` and the baseline's
         RCI, on a common grid (mean length, finest step; each profile's axis normalised to
-        it, RCI expressed for the baseline's mass). Grid point 0 (no step) is left out of
-        the mean. With the baseline first, k = 1 gives 0, and for trips that differ by
-        independent noise of spread sigma the curve rises as sigma * sqrt((k-1)/k): it
-        levels off, and where it has levelled off more trips change little [m/s^2].
+        it; RCI is per kg of each trip's real mass, resampled as it is). Grid point 0
+        (no step) is left out of the mean. With the baseline first, k = 1 gives 0, and for
+        trips that differ by independent noise of spread sigma the curve rises as
+        sigma * sqrt((k-1)/k): it levels off, and where it has levelled off more trips
+        change little [m/s^2].
 
     Raises
     ------
@@ -607,8 +626,7 @@ def rmse_curve(profiles: Sequence[RouteProfile], baseline_index: int = 0) -> Rms
             f"rmse_curve: baseline_index {baseline_index} out of range for {len(profiles)} profiles"
         )
     grid, step, length = _common_grid(profiles, None, None)
-    mass = profiles[baseline_index].mass_kg
-    rcis = np.array([_on_grid(p, grid, step, length, mass)[0][1:] for p in profiles])
+    rcis = np.array([_on_grid(p, grid, step, length)[0][1:] for p in profiles])
     k = np.arange(1, len(profiles) + 1, dtype=np.int64)
     running = np.cumsum(rcis, axis=0) / k[:, None]
     rmse = np.sqrt(np.mean((running - rcis[baseline_index]) ** 2, axis=1))
@@ -690,7 +708,11 @@ def build_base_profile(
     route_id : str
         Route to build for.
     unladen_mass_kg : float
-        Mass the reference RCI is expressed for (m0 of the offline estimate), > 0 [kg].
+        Reference mass of the profile (m0 of the offline estimate), > 0: the real mass of
+        the trips (the name is the source's; callers pass the route's
+        :attr:`~busenergy.routes.Route.reference_mass_kg`, unladen mass plus mean load, and
+        build the records with the same mass). Each record's RCI is per kg of its own
+        ``mass_kg`` [kg].
     grid_step_m : float, optional
         Wanted grid step; default the mean sample spacing clipped to [1, 20] m [m].
     kind : str
@@ -811,8 +833,7 @@ def build_base_profile_streaming(
     # profile ends at its trip's length exactly) and the finest trip-profile step
     finest = min(_first_step(distance_grid(f.length_m, wanted)[0]) for f in healthy)
     rmse_grid, rmse_step = distance_grid(length, finest)
-    rmse_mass = healthy[0].mass_kg  # the baseline's: the first healthy trip
-    sums = _RunningProfile(grid, step, length, mass, rmse_grid, rmse_step, rmse_mass)
+    sums = _RunningProfile(grid, step, length, mass, rmse_grid, rmse_step)
     expected = {f.key for f in healthy}
     kept: list[RouteProfile] = []
     for record in records:
@@ -883,10 +904,9 @@ class _RunningProfile:
         mass_kg: float,
         rmse_grid: FloatArray,
         rmse_step: float,
-        rmse_mass_kg: float,
     ) -> None:
         self.grid, self.step, self.length, self.mass_kg = grid, step, length, mass_kg
-        self.rmse_grid, self.rmse_step, self.rmse_mass_kg = rmse_grid, rmse_step, rmse_mass_kg
+        self.rmse_grid, self.rmse_step = rmse_grid, rmse_step
         self.rci_sum = np.zeros_like(grid)
         self.t_sum = np.zeros_like(grid)
         self.aux_sum = np.zeros_like(grid)
@@ -903,11 +923,11 @@ class _RunningProfile:
     def add(self, p: RouteProfile) -> None:
         """Add one profile (weight 1)."""
         _check_inputs([p], "running profile")
-        rci, t, aux = _on_grid(p, self.grid, self.step, self.length, self.mass_kg)
+        rci, t, aux = _on_grid(p, self.grid, self.step, self.length)
         self.rci_sum += rci
         self.t_sum += t
         self.aux_sum += aux
-        r = _on_grid(p, self.rmse_grid, self.rmse_step, self.length, self.rmse_mass_kg)[0][1:]
+        r = _on_grid(p, self.rmse_grid, self.rmse_step, self.length)[0][1:]
         if self._baseline is None:
             self._baseline = r
         self._rmse_sum += r
@@ -958,7 +978,7 @@ class _RunningProfile:
 def updated_profile(
     trip_profiles: Sequence[RouteProfile],
     route_id: str,
-    mass_kg: float,
+    mass_kg: float | None = None,
     previous: RouteProfile | None = None,
     previous_weight: float = 0.0,
 ) -> RouteProfile:
@@ -975,8 +995,12 @@ def updated_profile(
         The stored trip profiles (SYSTEM.md 8: the last two); all must be healthy.
     route_id : str
         Route of the result.
-    mass_kg : float
-        Mass the result's RCI is expressed for, > 0 [kg].
+    mass_kg : float, optional
+        Reference mass of the result (:func:`average_profiles`); default the weighted mean
+        of the inputs' masses: the previous profile's counting ``previous_weight`` times and
+        each trip's estimated mass once. The RCI is per kg of real mass whatever this is
+        (issue 12 point 1), so an update changes the route's shape, not the scale of the
+        masses [kg].
     previous : RouteProfile, optional
         The profile the route used so far (updated, base or prior); must be healthy.
     previous_weight : float

@@ -154,8 +154,11 @@ class RouteProfile:
     trip_count : int
         Number of trips averaged into the profile (1 for a trip profile).
     mass_kg : float
-        Mass the RCI was computed with (unladen mass for base profiles, the estimated
-        mass for trip and updated profiles) [kg].
+        Reference mass [kg]. RCI is per kg of the bus's real mass (issue 12 point 1,
+        SYSTEM.md 8); this is the real mass the profile is for: a trip profile's estimated
+        mass, a base profile's unladen mass plus the routes file's mean load, an updated
+        profile's weighted mean of the masses it learned from. The engine starts its mass
+        filter from it and gives the normative estimate at it.
     measured_kwh : float
         Mean measured battery energy of the trips [kWh].
     provenance : dict

@@ -13,6 +13,12 @@ import tomli_w
 
 from busenergy.errors import RoutesError, UnknownRouteError
 
+#: Load assumed on board when the routes file gives none (optional key ``mean_load_kg``):
+#: the driver (75 kg) and 20 passengers of 75 kg, about a fifth of an 18 m bus's capacity
+#: averaged over a service day (issue 12 point 1). The base profile's RCI is expressed per
+#: kg of this real mass, which anchors the scale of every mass estimate [kg].
+DEFAULT_MEAN_LOAD_KG = 1575.0
+
 
 def heading_difference_deg(a_deg: float, b_deg: float) -> float:
     """Circular difference of two headings, in 0..180 (359 vs 1 is 2) [deg]."""
@@ -113,7 +119,8 @@ class Route:
     start, stop : Zone
         Geofences of the first and the last stop.
     extra : dict
-        Optional keys the project added (e.g. ``length_m``, ``bus_type``), kept as read.
+        Optional keys the project added (e.g. ``length_m``, ``bus_type``,
+        ``mean_load_kg``), kept as read.
     """
 
     id: str
@@ -128,6 +135,27 @@ class Route:
             raise RoutesError("a route needs a non-empty id")
         if not (self.unladen_mass_kg > 0 and math.isfinite(self.unladen_mass_kg)):
             raise RoutesError(f"route {self.id!r}: unladen_mass_kg must be > 0")
+        load = self.extra.get("mean_load_kg", DEFAULT_MEAN_LOAD_KG)
+        if (
+            isinstance(load, bool)
+            or not isinstance(load, int | float)
+            or not (math.isfinite(load) and load >= 0)
+        ):
+            raise RoutesError(
+                f"route {self.id!r}: mean_load_kg must be a number >= 0 (the mean load on "
+                f"board, driver and passengers, in kg, e.g. mean_load_kg = 1575), got {load!r}"
+            )
+
+    @property
+    def mean_load_kg(self) -> float:
+        """Mean load on board (driver and passengers) assumed for the base profile [kg]."""
+        return float(self.extra.get("mean_load_kg", DEFAULT_MEAN_LOAD_KG))
+
+    @property
+    def reference_mass_kg(self) -> float:
+        """Unladen mass plus the mean load: the real mass a base profile is for (issue 12
+        point 1: profiles are per kg of real mass, SYSTEM.md 8) [kg]."""
+        return self.unladen_mass_kg + self.mean_load_kg
 
     def to_dict(self) -> dict[str, Any]:
         """The TOML table form."""

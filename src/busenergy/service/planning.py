@@ -138,7 +138,8 @@ def route_energy_map(
     segment_m: float = DEFAULT_SEGMENT_M,
     mass_kg: float | None = None,
 ) -> dict[str, Any]:
-    """The GeoJSON energy map of a route's active profile, at its unladen mass by default.
+    """The GeoJSON energy map of a route's active profile, at its reference mass by default
+    (the mass the engine's normative estimate is for, issue 12 point 1).
 
     Raises :class:`~busenergy.errors.UnknownRouteError` (naming the known routes) and
     :class:`ProfileError` (no or no usable profile).
@@ -146,7 +147,7 @@ def route_energy_map(
     route = routes.get(route_id)
     profile, version = active_profile(store, route_id)
     emap = energy_map(
-        profile, route.unladen_mass_kg if mass_kg is None else mass_kg, segment_m, version
+        profile, profile.mass_kg if mass_kg is None else mass_kg, segment_m, version
     )
     lat, lon, source = route_polyline(route)
     return energy_map_geojson(emap, lat, lon, source)
@@ -327,11 +328,11 @@ class PlanningMonitor:
             return self._bases[route_id]
         basis: RouteBasis | None = None
         try:
-            route = self.service.routes.get(route_id)
+            self.service.routes.get(route_id)  # an unknown route raises
             store: ProfileStore = self.service.store
             profile, _ = active_profile(store, route_id)
             spread = trip_spread(self.service.trips(route_id=route_id), route_id, self.settings)
-            basis = RouteBasis(profile, route.unladen_mass_kg, spread)
+            basis = RouteBasis(profile, profile.mass_kg, spread)
         except BusEnergyError as exc:
             log.warning("planning: route %s cannot be forecast: %s", route_id, exc)
         self._bases[route_id] = basis

@@ -172,8 +172,9 @@ def build_prior_profile(
     Parameters
     ----------
     route : Route
-        The route (its id picks the built-in geometry; its ``unladen_mass_kg`` is the
-        profile's mass m0) [kg].
+        The route (its id picks the built-in geometry; its ``reference_mass_kg``, unladen
+        mass plus mean load, is the profile's reference mass m0; each simulated trip's RCI
+        is per kg of its own simulated mass, issue 12 point 1) [kg].
     bus_type : str
         Bus type that drives the simulated trips (``12m``, ``18m``).
     n_trips : int
@@ -223,11 +224,11 @@ def build_prior_profile(
             driver=DriverProfile.from_aggressiveness(c.aggressiveness),
             solar=c.solar,
         )
-        records.append(trip_record(sim, route.id, f"prior-{seed}-{k:03d}", route.unladen_mass_kg))
+        records.append(trip_record(sim, route.id, f"prior-{seed}-{k:03d}", c.mass_kg))
     result = build_base_profile(
         records,
         route_id=route.id,
-        unladen_mass_kg=route.unladen_mass_kg,
+        unladen_mass_kg=route.reference_mass_kg,
         kind="prior",
         provenance={
             "source": "busenergy profile prior",

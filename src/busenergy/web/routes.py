@@ -480,7 +480,7 @@ def make_router(service: FleetService) -> APIRouter:
                 entry.update(
                     kind=kind,
                     healthy=p.healthy,
-                    normative_kwh=p.normative_kwh(r.unladen_mass_kg),
+                    normative_kwh=p.normative_kwh(p.mass_kg),
                     duration_s=p.duration_s,
                     data=binned_profile(p, points),
                 )
@@ -545,13 +545,11 @@ def make_router(service: FleetService) -> APIRouter:
             kind = summary.profile if summary is not None else "base"
             ref = _load(service.store, route_id, kind) or _load(service.store, route_id, "base")
             if ref is not None:
-                mass = next(
-                    (r.unladen_mass_kg for r in service.routes if r.id == route_id), ref.mass_kg
-                )
-                data = binned_profile(ref, mass_kg=mass)
+                # (issue 12 point 1) at the profile's reference mass, as the engine
+                data = binned_profile(ref, mass_kg=ref.mass_kg)
                 reference = {
                     "kind": ref.kind,
-                    "mass_kg": mass,
+                    "mass_kg": ref.mass_kg,
                     "trip_count": ref.trip_count,
                     "distance_m": data["distance_m"],
                     "rci_m_s2": data["rci_m_s2"],

@@ -227,8 +227,11 @@ F_END = F_PREV + 5  # 5 values: the trip's end snapshot
     # charging while standing (issue 8): energy fed in, previous sample standing (1.0)
     F_CHARGED_J,
     F_PREV_STAND,
-) = range(F_END + 5, F_END + 38)
-F_SIZE = F_END + 38
+    # (issue 12 point 1, mass is mass) the trip's reference mass (_Trip.mass_ref_kg), set
+    # and read by Python only
+    F_MASS_REF,
+) = range(F_END + 5, F_END + 39)
+F_SIZE = F_END + 39
 
 # parameters pf[...] (floats) and pi[...] (integers), from EngineSettings
 (

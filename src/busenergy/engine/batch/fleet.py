@@ -484,8 +484,11 @@ class BatchFleet:
         route = self.routes.routes[ri]
         anchor_t = float(fs[kn.F_ANCHOR])
         active = self.profiles.active(route.id)
+        # (issue 12 point 1) VehicleEngine._drive_theta0_for: the reference mass
+        reference_kg = active.profile.mass_kg if active is not None else route.reference_mass_kg
+        fs[kn.F_MASS_REF] = reference_kg
         start = prior.departure_prior(
-            route.unladen_mass_kg,
+            reference_kg,
             self._drive_p0,
             self._aux_p0,
             veh.recent,
@@ -502,7 +505,7 @@ class BatchFleet:
                 tables = _Tables(active)
                 self._tables[id(active.lookup)] = tables
             kind = active.kind
-            normative = active.profile.normative_kwh(route.unladen_mass_kg)
+            normative = active.profile.normative_kwh(reference_kg)
             profile_ok = not active.skipped and active.profile.healthy
         veh.trip_id = (
             self.learner.new_trip_id(veh.vehicle_id, route.id, anchor_t)
@@ -610,14 +613,14 @@ class BatchFleet:
         )
         record = None
         if status == "complete" and n_rec + 1 >= 2:
-            record = self._record(veh, rec, route.id, route.unladen_mass_kg, has_lookup)
+            record = self._record(veh, rec, route.id, route.reference_mass_kg, has_lookup)
         mass_kg, gain = float(fs[kn.F_MASS]), float(fs[kn.F_GAIN])
         if self.learner is not None:
             summary = self.learner.trip_finished(summary, record)
             mass_kg, gain = self.learner.recent_estimates(summary)
         veh.recent = prior.recent_after_trip(
             veh.recent, t1, status, has_lookup, self.has_drivetrain, mass_kg,
-            route.unladen_mass_kg, gain, charged=CHARGING in summary.flags.split(";"),
+            float(fs[kn.F_MASS_REF]), gain, charged=CHARGING in summary.flags.split(";"),
         )
         if self.on_record is not None and record is not None:
             self.on_record(record, summary)
@@ -628,7 +631,7 @@ class BatchFleet:
         veh: _Vehicle,
         rec: list[np.ndarray],
         route_id: str,
-        unladen_mass_kg: float,
+        reference_mass_kg: float,
         has_lookup: bool,
     ) -> TripRecord | None:
         t, d, ed, ea = rec
@@ -645,7 +648,7 @@ class BatchFleet:
                 route_id=route_id,
                 vehicle_id=veh.vehicle_id,
                 trip_id=veh.trip_id,
-                mass_kg=float(veh.fs[kn.F_MASS]) if has_lookup else unladen_mass_kg,
+                mass_kg=float(veh.fs[kn.F_MASS]) if has_lookup else reference_mass_kg,
                 has_drivetrain=self.has_drivetrain,
             )
         except ValueError:
