@@ -111,6 +111,39 @@ def update(
     return Update(ScalarState(theta + k * innovation, p_new), innovation, k)
 
 
+def measure(state: ScalarState, z: float, r: float) -> Update:
+    """A direct measurement of theta: ``z = theta + v``, ``Var v = r`` (H = 1, no time update).
+
+    Issue 12 point 2: the mass from the bellows (:func:`busenergy.estimators.bellows.
+    bellow_mass`) as a second measurement of the drive-train filter's mass. The standard
+    scalar update ``K = P / (P + r)``, ``theta += K (z - theta)``, ``P = P r / (P + r)``
+    (the positive-by-construction form, as :func:`update`).
+
+    Parameters
+    ----------
+    state : ScalarState
+        Estimate and covariance before [kg, kg^2].
+    z : float
+        The measurement [kg].
+    r : float
+        Its variance, > 0 [kg^2].
+
+    Returns
+    -------
+    Update
+        New state, innovation ``z - theta`` and gain ``K`` [kg, kg, 1]. A measurement that
+        is not finite, or a variance that is not finite and > 0, leaves the state as it is
+        (gain 0): bad input is data, not a crash.
+    """
+    theta, p = state
+    if not (math.isfinite(z) and math.isfinite(r) and r > 0.0):
+        return Update(state, math.nan, 0.0)
+    check_step_inputs(state, 1.0, z, 1.0)
+    k = p / (p + r)
+    innovation = z - theta
+    return Update(ScalarState(theta + k * innovation, p * (r / (p + r))), innovation, k)
+
+
 def make_stepper(params: KalmanParams) -> Stepper:
     """Fast twin of :func:`update` for the engine's per-sample loop (no checks).
 
