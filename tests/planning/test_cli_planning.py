@@ -47,7 +47,7 @@ def test_profile_map_writes_geojson_that_adds_up(tmp_path, routes_file, sqlite_s
     with open_store(str(sqlite_store), create=False) as st:
         prof = st.active_profile("T-A").profile
     total = sum(f["properties"]["total_kwh"] for f in doc["features"])
-    assert total == pytest.approx(prof.normative_kwh(routes.get("T-A").unladen_mass_kg))
+    assert total == pytest.approx(prof.normative_kwh(prof.mass_kg))
     assert doc["features"][0]["properties"]["profile_version"] is not None
 
 

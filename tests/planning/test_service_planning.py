@@ -138,7 +138,7 @@ async def test_api_without_schedule_and_energy_map(routes, memory_store):
         assert doc["type"] == "FeatureCollection" and len(doc["features"]) == 10
         profile = memory_store.load_profile("T-A", "base")
         total = sum(f["properties"]["total_kwh"] for f in doc["features"])
-        assert total == pytest.approx(profile.normative_kwh(routes.get("T-A").unladen_mass_kg))
+        assert total == pytest.approx(profile.normative_kwh(profile.mass_kg))
         r = await c.get("/api/routes/T-X/energy-map")
         assert r.status_code == 404 and "known routes: T-A, T-B" in r.json()["detail"]
         r = await c.get("/api/routes/T-A/energy-map", params={"segment_m": 1})

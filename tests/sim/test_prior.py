@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from busenergy.cli import app
 from busenergy.errors import InputError
-from busenergy.routes.config import Route, Zone
+from busenergy.routes.config import DEFAULT_MEAN_LOAD_KG, Route, Zone
 from busenergy.sim import simulate_trip
 from busenergy.sim.cli import routes_for_geometries
 from busenergy.sim.geo import line_401
@@ -39,7 +39,7 @@ def test_kind_health_length(prior_a, geoms):
     assert prior_a.kind == "prior"
     assert prior_a.healthy, prior_a.health()
     assert prior_a.trip_count == 8
-    assert prior_a.mass_kg == 19000.0
+    assert prior_a.mass_kg == 19000.0 + DEFAULT_MEAN_LOAD_KG  # the reference mass (issue 12)
     assert prior_a.length_m == pytest.approx(geoms["401-A"].length_m, rel=0.02)
     prov = prior_a.provenance
     assert prov["source"] == "busenergy profile prior"
@@ -100,7 +100,7 @@ def test_geometry_given_for_any_route_id(geoms):
         stop=Zone(lat=51.1, lon=5.0, heading=0.0),
     )
     prof = build_prior_profile(r, bus_type="12m", n_trips=2, geometry=geoms["401-B"])
-    assert prof.route_id == "77-X" and prof.kind == "prior" and prof.mass_kg == 13000.0
+    assert prof.route_id == "77-X" and prof.kind == "prior" and prof.mass_kg == r.reference_mass_kg
 
 
 def test_cli_stores_the_prior(route_a, tmp_path):
