@@ -78,7 +78,8 @@ def test_forecast_converges_to_the_trip_energy(day):
     assert np.all(np.diff(pred.groupby("trip")["distance"].apply(np.array).iloc[0]) >= 0)
 
 
-def test_mass_estimate_is_the_real_mass():
+@pytest.mark.parametrize("engine", ["sample", "batch"])
+def test_mass_estimate_is_the_real_mass(engine):
     """Trips of known masses: the mass estimate is the bus's real mass (issue 12 point 1).
 
     Profiles are per kg of real mass; the base profile's trips are taken at the routes
@@ -93,10 +94,18 @@ def test_mass_estimate_is_the_real_mass():
     routes = route_set(mean_load_kg=float(true.mean()) - 19000.0)
     store = MemoryStore()
     build_profile(table(day), routes, "T-A", store)
-    assert store.load_profile("T-A", "base").mass_kg == pytest.approx(true.mean())
-    result = replay(table(day), routes, store, EngineSettings(learning=False))
+    base = store.load_profile("T-A", "base")
+    assert base.mass_kg == pytest.approx(true.mean())
+    result = replay(table(day), routes, store, EngineSettings(learning=False), engine=engine)
     pred = result.predictions
-    final = pred[pred.route_id == "T-A"].groupby("trip")["mass_kg"].last()
+    a = pred[pred.route_id == "T-A"]
+    # the filter starts from the profile's reference mass (the vehicle's first trip: no
+    # recent state), and the normative estimate is the profile at that mass: the mean
+    # measured energy of the trips it was built from
+    assert a["mass_kg"].iloc[0] == pytest.approx(base.mass_kg)
+    assert a["normative_kwh"].iloc[0] == pytest.approx(base.normative_kwh(base.mass_kg))
+    assert base.normative_kwh(base.mass_kg) == pytest.approx(base.measured_kwh, rel=0.01)
+    final = a.groupby("trip")["mass_kg"].last()
     # the mass also absorbs each trip's driving (top speed differs by +/-1 m/s): 15 %
     np.testing.assert_allclose(final.to_numpy(), true, rtol=0.15)
     heavy, light = final.to_numpy()[1::2], final.to_numpy()[0::2]
