@@ -217,9 +217,16 @@ class Learner:
         the route is seen again (replayed from a checkpoint) and that many are pending,
         the update was lost with the process and is made now, from the same trips, as it
         would have been; when it was made, they are consumed and nothing happens.
+        (issue 12 point 1) It is made when the trip that caused it is seen again (the last
+        pending one), not at the first of the pending trips: the trips in between then run
+        on the profile they first ran on, so they hand the next trips the same reference
+        mass (the departure prior's ratio is to the trip's profile's mass).
         """
         route_id = summary.route_id
-        if not route_id or len(self.store.pending_trip_profiles(route_id)) < self.trips_per_update:
+        if not route_id:
+            return False
+        pending = self.store.pending_trip_profiles(route_id)
+        if len(pending) < self.trips_per_update or pending[-1][0] != summary.trip:
             return False
         mass_kg = tp.mass_kg if tp is not None else summary.mass_kg
         self.redone_updates += 1
