@@ -217,9 +217,16 @@ class Learner:
         the route is seen again (replayed from a checkpoint) and that many are pending,
         the update was lost with the process and is made now, from the same trips, as it
         would have been; when it was made, they are consumed and nothing happens.
+        (issue 12 point 1) It is made when the trip that caused it is seen again (the last
+        pending one), not at the first of the pending trips: the trips in between then run
+        on the profile they first ran on, so they hand the next trips the same reference
+        mass (the departure prior's ratio is to the trip's profile's mass).
         """
         route_id = summary.route_id
-        if not route_id or len(self.store.pending_trip_profiles(route_id)) < self.trips_per_update:
+        if not route_id:
+            return False
+        pending = self.store.pending_trip_profiles(route_id)
+        if len(pending) < self.trips_per_update or pending[-1][0] != summary.trip:
             return False
         mass_kg = tp.mass_kg if tp is not None else summary.mass_kg
         self.redone_updates += 1
@@ -232,7 +239,11 @@ class Learner:
         chosen = pending[-self.trips_per_update :]
         ids = [trip_id for trip_id, _ in pending]
         current = self.profiles.active(route_id)
-        mass = current.profile.mass_kg if current is not None else mass_kg
+        # (issue 12 point 1) RCI is per kg of real mass: the update averages it as it is,
+        # and its reference mass is the weighted mean of the previous profile's and the
+        # trips' estimated masses (the typical real mass of what it learned from); without
+        # a previous profile (the source's average of two), the trips' mean
+
         weight = (
             float(min(current.profile.trip_count, self.history_trips))
             if current is not None
@@ -242,7 +253,6 @@ class Learner:
             profile = average_updated(
                 [p for _, p in chosen],
                 route_id=route_id,
-                mass_kg=mass,
                 previous=current.profile if current else None,
                 previous_weight=weight,
             )
