@@ -554,3 +554,80 @@ def test_charging_inside_a_trip(tmp_path):
     store = _base_store(_table(tel), routes)
     trips, _, _ = _assert_same(_table(charged), routes, store, EngineSettings())
     assert sum("charging" in t.flags.split(";") for t in trips) == 1
+
+
+# --------------------------------------------------------------------------- issue 12 4-5
+def _with_context(store: MemoryStore, routes: RouteSet) -> MemoryStore:
+    """The store with a hand-made context model in each base profile (its trips are too
+    few for a fit): heating below 16 degC, a pace and a load factor for every cell."""
+    from busenergy.profiles.context import CellFactors, ContextModel, TemperatureFit
+
+    out = copy.deepcopy(store)
+    for rid in routes.ids:
+        prof = out.load_profile(rid, "base")
+        lk = prof.lookup()
+        aux = TemperatureFit("v", (lk.aux_power_mean_w * 0.6, 300.0, 150.0),
+                             lk.aux_power_mean_w, -10.0, 30.0, 1.0, 2.0)  # fmt: skip
+        cells = [f"{d}/{b}" for d in ("weekday", "saturday", "sunday") for b in range(5)]
+        pace = CellFactors({c: 1.0 + 0.02 * i for i, c in enumerate(cells)}, 2.0, 0.1, 0.2)
+        load = CellFactors({c: 1.05 - 0.01 * i for i, c in enumerate(cells)}, 2.0, 0.1, 0.2)
+        ctx = ContextModel(rid, 20, 0.0, aux, None, pace, load, lk.duration_s,
+                           lk.aux_power_mean_w, lk.psi_drive_total_kwh_kg)  # fmt: skip
+        out.save_profile(replace(prof, provenance=dict(prof.provenance, context=ctx.to_dict())))
+    return out
+
+
+def _ambient_runs(tel: pd.DataFrame) -> pd.DataFrame:
+    # the ambient temperature drifts and drops out (NaN runs): the last known value counts
+    rng = np.random.default_rng(12)
+    tel = tel.copy()
+    n = len(tel)
+    tel["ambient_temperature"] = np.linspace(-6.0, 24.0, n)
+    for start in rng.integers(0, n - 3000, 8):
+        tel.loc[tel.index[start : start + 2500], "ambient_temperature"] = np.nan
+    return tel
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        EngineSettings(context_profiles=True),
+        EngineSettings(context_profiles=True, prior_recent_share=0.0, learning=False),
+    ],
+    ids=["context-prior-learning", "context-only"],
+)
+def test_context_settings(bad_day, settings):
+    tel, routes, store = bad_day
+    _assert_same(_table(_ambient_runs(tel)), routes, _with_context(store, routes), settings,
+                 chunks=3, window_rows=20_000)  # fmt: skip
+
+
+def test_context_changes_the_kernel_output(clean_day, clean_store):
+    # the context reaches the kernel (gain, mass, the pace of the remainder), the source's
+    # normative estimate stays; the parity cases above then test something
+    tel, routes = clean_day
+    table = _table(_ambient_runs(tel))
+    store = _with_context(clean_store, routes)
+    base = EngineSettings(learning=False, prior_recent_share=0.0)
+    p0 = _batch_predictions(table, routes, store, base)
+    p1 = _batch_predictions(table, routes, store, replace(base, context_profiles=True))
+    assert len(p1) == len(p0)
+    for column in ("aux_gain", "mass_kg", "remainder_kwh", "projected_kwh"):
+        assert not np.allclose(p1[column], p0[column], rtol=TOL, atol=TOL), column
+    np.testing.assert_array_equal(p1["normative_kwh"], p0["normative_kwh"])
+
+
+def test_context_through_arrow_chunks(clean_day, clean_store, tmp_path):
+    # the batch path's columnar chunks (a Parquet stream) carry ambient_temperature
+    from busenergy.telemetry.stream import open_telemetry
+
+    tel, routes = clean_day
+    path = tmp_path / "tel.parquet"
+    _ambient_runs(tel).to_parquet(path)
+    store = _with_context(clean_store, routes)
+    s = EngineSettings(context_profiles=True)
+    a = replay(_table(_ambient_runs(tel)), routes, copy.deepcopy(store), s, engine="sample")
+    with open_telemetry([path], unit_rows=5000, chunk_rows=20_000) as stream:
+        b = replay(stream, routes, copy.deepcopy(store), s, engine="batch")
+    pd.testing.assert_frame_equal(a.trips, b.trips, rtol=TOL, atol=TOL)
+    pd.testing.assert_frame_equal(a.predictions, b.predictions, rtol=TOL, atol=TOL)

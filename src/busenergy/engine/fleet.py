@@ -40,6 +40,9 @@ STEP_COLUMNS = (
     "drive_current",
 )
 
+#: The optional column of the trip's context at departure (issue 12) [degC].
+AMBIENT_COLUMN = "ambient_temperature"
+
 
 class Fleet:
     """Engines of all vehicles on one store: the unit the replay and the service drive.
@@ -112,11 +115,13 @@ class Fleet:
         total = len(table.frame)
         engines = self.engines
         done = 0
-        for vid, rid, t, lat, lon, hdg, v, odo, vb, ib, vd, idr in iter_samples(table):
+        for vid, rid, t, lat, lon, hdg, v, odo, vb, ib, vd, idr, amb in iter_samples(
+            table, ambient=True
+        ):
             eng = engines.get(vid)
             if eng is None:
                 eng = self.engine(vid)
-            out = eng.step(t, lat, lon, hdg, v, odo, vb, ib, vd, idr, rid)
+            out = eng.step(t, lat, lon, hdg, v, odo, vb, ib, vd, idr, rid, amb)
             if out is not None and on_batch is not None:
                 batch.append(out)
             done += 1
@@ -161,11 +166,14 @@ class Fleet:
         return out
 
 
-def iter_samples(table: TelemetryTable, chunk_rows: int = 200_000) -> Iterator[tuple[Any, ...]]:
+def iter_samples(
+    table: TelemetryTable, chunk_rows: int = 200_000, ambient: bool = False
+) -> Iterator[tuple[Any, ...]]:
     """Rows of the table as tuples (vehicle_id, route_id, *STEP_COLUMNS), in time order.
 
     Columns are turned into Python lists chunk by chunk, so the per-sample loop reads
-    plain floats and memory stays bounded.
+    plain floats and memory stays bounded. With ``ambient`` each tuple ends with the
+    ``ambient_temperature`` (NaN when the table has no such column) [degC].
     """
     frame = table.frame
     n = len(frame)
@@ -177,4 +185,11 @@ def iter_samples(table: TelemetryTable, chunk_rows: int = 200_000) -> Iterator[t
         ]
         for name in STEP_COLUMNS:
             cols.append(part[name].to_numpy(dtype=np.float64, na_value=np.nan).tolist())
+        if ambient:
+            if AMBIENT_COLUMN in part.columns:
+                cols.append(
+                    part[AMBIENT_COLUMN].to_numpy(dtype=np.float64, na_value=np.nan).tolist()
+                )
+            else:
+                cols.append([np.nan] * len(part))
         yield from zip(*cols, strict=True)

@@ -20,6 +20,7 @@ from busenergy.engine.split import CHARGING
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
+from busenergy.profiles.context import ContextModel
 from busenergy.records import ProfileStore, TripSummary, choose_profile
 
 if TYPE_CHECKING:
@@ -32,12 +33,17 @@ ALREADY_STORED = "already_stored"
 
 @dataclass(frozen=True)
 class ActiveProfile:
-    """The profile a trip uses, with its lookup tables and what was passed over."""
+    """The profile a trip uses, with its lookup tables and what was passed over.
+
+    ``context`` (issue 12 point 4) is the route's context model, from its base profile's
+    provenance (:mod:`busenergy.profiles.context`); None when it has none.
+    """
 
     profile: RouteProfile
     kind: str
     lookup: ProfileLookup
     skipped: tuple[str, ...] = ()
+    context: ContextModel | None = None
 
 
 class RouteProfiles:
@@ -55,6 +61,7 @@ class RouteProfiles:
         self.store = store
         self.use_updated = use_updated
         self._cache: dict[str, ActiveProfile | None] = {}
+        self._contexts: dict[str, ContextModel | None] = {}
         self.problems: list[str] = []
 
     def active(self, route_id: str) -> ActiveProfile | None:
@@ -79,7 +86,41 @@ class RouteProfiles:
         self.problems.extend(skipped)
         if choice is None:
             return None
-        return ActiveProfile(choice.profile, choice.kind, choice.profile.lookup(), skipped)
+        context = self._context(route_id, choice.profile)
+        return ActiveProfile(
+            choice.profile, choice.kind, choice.profile.lookup(), skipped, context
+        )
+
+    def _context(self, route_id: str, profile: RouteProfile) -> ContextModel | None:
+        """The route's context model: from the base profile's provenance (issue 12).
+
+        Read once per route while an updated profile is in use (the base profile it came
+        from does not change under it); again whenever the base profile itself is chosen.
+        """
+        if profile.kind != "base" and route_id in self._contexts:
+            return self._contexts[route_id]
+        found = self._read_context(route_id, profile)
+        self._contexts[route_id] = found
+        return found
+
+    def _read_context(self, route_id: str, profile: RouteProfile) -> ContextModel | None:
+        base: RouteProfile | None = profile
+        if profile.kind != "base" and self.store is not None:
+            try:
+                base = self.store.load_profile(route_id, "base")
+            except ProfileError:
+                base = None
+        data = None if base is None else base.provenance.get("context")
+        if not isinstance(data, dict):
+            return None
+        try:
+            return ContextModel.from_dict(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            self.problems.append(
+                f"route {route_id!r}: the base profile's context model is malformed ({exc}); "
+                "trips start without it (build the profile again)"
+            )
+            return None
 
 
 def fleet_learning(

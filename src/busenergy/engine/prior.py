@@ -143,8 +143,16 @@ def departure_prior(
     recent: RecentState,
     departure_time_s: float,
     params: PriorParams,
+    mass_ref: float = 1.0,
+    gain_ref: float = 1.0,
 ) -> DeparturePrior:
     """The trip's initial mass and aux-gain estimates and variances.
+
+    With a context (issue 12 point 4, :mod:`busenergy.engine.context`) the references are
+    ``mass_ref`` times the route's reference mass and the gain ``gain_ref``, and the last
+    trip's deviation is carried from those: mass = reference mass * (mass_ref + w (r -
+    mass_ref)), gain = gain_ref + w (g - gain_ref), so a context the last trip already
+    showed (a cold day) is not counted twice.
 
     Parameters
     ----------
@@ -158,26 +166,29 @@ def departure_prior(
         The trip's departure (anchor) time [s].
     params : PriorParams
         Carry-over share and decay times.
+    mass_ref, gain_ref : float
+        The context's reference mass ratio and aux gain (1: none) [1].
 
     Returns
     -------
     DeparturePrior
-        With share 0, or nothing known, exactly (reference_mass_kg, mass_p0, 1, gain_p0).
+        With share 0, or nothing known, exactly (reference_mass_kg * mass_ref, mass_p0,
+        gain_ref, gain_p0).
     """
     gap = departure_time_s - recent.end_time_s
-    mass = reference_mass_kg
-    gain = 1.0
+    mass = reference_mass_kg * mass_ref
+    gain = gain_ref
     wm = wa = 0.0
     r = recent.mass_ratio
     if math.isfinite(r):
         wm = _weight(params.share, gap, params.mass_tau_s)
         if wm > 0.0:
-            mass = reference_mass_kg * (1.0 + wm * (r - 1.0))
+            mass = reference_mass_kg * (mass_ref + wm * (r - mass_ref))
     g = recent.aux_gain
     if math.isfinite(g):
         wa = _weight(params.share, gap, params.aux_tau_s)
         if wa > 0.0:
-            gain = 1.0 + wa * (g - 1.0)
+            gain = gain_ref + wa * (g - gain_ref)
     return DeparturePrior(mass, mass_p0, gain, gain_p0, wm, wa)
 
 

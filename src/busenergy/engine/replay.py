@@ -10,6 +10,7 @@ record-only mode to cut a route's trips for its base profile.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Union
@@ -26,6 +27,7 @@ from busenergy.profiles import (
     TripSpill,
     build_base_profile_streaming,
 )
+from busenergy.profiles.context import fit_context
 from busenergy.records import (
     PREDICTION_COLUMNS,
     TRIPS_COLUMNS,
@@ -396,9 +398,36 @@ def build_profile(
             grid_step_m=grid_step_m,
             provenance=prov,
         )
+        result = _with_context(result, facts, route)
     if store is not None:
         store.save_profile(result.profile)
     return result
+
+
+def _with_context(
+    result: BaseProfileResult, facts: list[TripFacts], route: Any
+) -> BaseProfileResult:
+    """The result with the route's context model in its profile's provenance (issue 12).
+
+    Fitted from the facts of the trips the profile averaged (:mod:`busenergy.profiles.context`);
+    ``provenance["context"]`` is what the engines read at each trip start.
+    """
+    skipped = {(s["vehicle_id"], s["trip_id"]) for s in result.skipped}
+    used = [f for f in facts if f.key not in skipped and f.route_id == route.id]
+    lk = result.profile.lookup()
+    offset = route.extra.get("utc_offset_h", 0.0)
+    model = fit_context(
+        route.id,
+        np.array([f.start_time_s for f in used]),
+        np.array([f.ambient_c for f in used]),
+        np.array([f.aux_power_w for f in used]),
+        np.array([f.drive_kwh_kg for f in used]),
+        np.array([f.duration_s for f in used]),
+        utc_offset_h=float(offset) if isinstance(offset, int | float) else 0.0,
+        base=(lk.duration_s, lk.aux_power_mean_w, lk.psi_drive_total_kwh_kg),
+    )
+    prov = dict(result.profile.provenance, context=model.to_dict())
+    return dataclasses.replace(result, profile=dataclasses.replace(result.profile, provenance=prov))
 
 
 #: Trips longer or shorter than the median trip by more than this fraction are not used

@@ -155,6 +155,16 @@ class EngineSettings:
         more than the early forecast error, so issue 8's guarantee (forecast no worse
         than pre-trip) fails at 10 and 25 % (``benchmarks/battery_only.py --split``).
         Ignored with drive-train data.
+    context_profiles : bool
+        (issue 12 points 4 and 5) Start each trip from its context: the route's context
+        model (fitted at ``profile build``, :mod:`busenergy.profiles.context`) gives the
+        aux gain's and the mass's references at the current ambient temperature and the
+        departure's time-of-day band and day type, and the pace of the remaining running
+        time (:func:`busenergy.engine.context.start_prior`); the departure prior carries
+        the last trip's deviations from those references. A route whose base profile has
+        no context model starts as without it; without ``ambient_temperature`` the
+        temperature part is left out. ``normative_kwh`` stays the source's. README,
+        "Context at departure", gives the held-out figures.
     """
 
     estimator: str = "kalman"
@@ -195,6 +205,7 @@ class EngineSettings:
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
     battery_only_split: bool = False
+    context_profiles: bool = False
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -269,6 +280,11 @@ class EngineSettings:
             raise InputError(
                 f"engine setting battery_only_split must be true or false, got "
                 f"{self.battery_only_split!r}"
+            )
+        if not isinstance(self.context_profiles, bool):
+            raise InputError(
+                f"engine setting context_profiles must be true or false, got "
+                f"{self.context_profiles!r}"
             )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")

@@ -24,6 +24,7 @@ import numpy as np
 
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
+from busenergy.engine.context import NEUTRAL, start_prior
 from busenergy.engine.learning import Learner, RouteProfiles
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.split import CHARGING, battery_only_aux_j
@@ -166,6 +167,8 @@ class _Trip:
         "prev_psi_a_kwh",
         "charged_j",
         "prev_stand",
+        "pace0",
+        "ambient_c",
     )
 
     def __init__(
@@ -192,6 +195,10 @@ class _Trip:
         self.rec_d = array("f")
         self.rec_ed = array("f")
         self.rec_ea = array("f")
+        # (issue 12 point 5) the context's pace of the remaining running time, and the
+        # ambient temperature at departure (for the trip record: the context fit) [1], [degC]
+        self.pace0 = 1.0
+        self.ambient_c = math.nan
         self.reanchor(anchor, mass, gain)
         if lookup is not None:
             self.psi_tab = lookup.psi_drive_kwh_kg
@@ -290,6 +297,8 @@ class _Trip:
             "prev_psi_a_kwh": self.prev_psi_a_kwh,
             "charged_j": self.charged_j,
             "prev_stand": self.prev_stand,
+            "pace0": self.pace0,
+            "ambient_c": self.ambient_c,
         }
 
     def set_state(
@@ -340,6 +349,8 @@ class _Trip:
         self.prev_psi_a_kwh = float(state["prev_psi_a_kwh"])
         self.charged_j = float(state["charged_j"])
         self.prev_stand = float(state["prev_stand"])
+        self.pace0 = float(state["pace0"])
+        self.ambient_c = float(state["ambient_c"])
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -427,6 +438,9 @@ class VehicleEngine:
         self._int_last = len(settings.interval_low_pct) - 1
         self._int_z = settings.interval_filter_z
         self._prior = settings.prior_params()
+        self._context = settings.context_profiles
+        #: The last finite ambient temperature the vehicle reported (issue 12) [degC].
+        self.ambient_c = math.nan
         #: What the vehicle's last complete trip said (issue 12: the next trip's prior).
         self.recent = prior.UNKNOWN
         self._scheduled = "\0"  # no route_id seen yet
@@ -451,13 +465,18 @@ class VehicleEngine:
         drive_voltage_v: float,
         drive_current_a: float,
         route_id: str = "",
+        ambient_c: float = math.nan,
     ) -> Prediction | None:
         """Take one raw sample; return a prediction while a trip is estimated.
 
         The arguments are the contract's telemetry columns (NaN for empty values); the
         per-sample path takes plain floats, :meth:`step_sample` takes a
-        :class:`~busenergy.records.Sample`.
+        :class:`~busenergy.records.Sample`. ``ambient_c`` (``ambient_temperature``
+        [degC], optional) is kept as the vehicle's last known value when finite: the
+        trip's context at departure (issue 12).
         """
+        if ambient_c == ambient_c:
+            self.ambient_c = ambient_c
         cl = self.cleaner
         if cl.push(
             time_s,
@@ -636,13 +655,15 @@ class VehicleEngine:
         # the remaining time runs slow or fast as the trip so far did (congestion), trusted
         # more the further the trip has got (our call)
         progress = d * trip.inv_length
-        pace = el / t_ref_d if t_ref_d > 60.0 else 1.0
+        # (issue 12 point 5) from the context's pace at departure (1 without a context)
+        p0 = trip.pace0
+        pace = el / t_ref_d if t_ref_d > 60.0 else p0
         if pace > 2.0:
             pace = 2.0
         elif pace < 0.5:
             pace = 0.5
         if progress < 1.0:
-            pace = 1.0 + (pace - 1.0) * progress
+            pace = p0 + (pace - p0) * progress
         # --- (our call, issue 8) the remainder moves away from the normative one only as
         # far as the evidence supports. Each correction is read as a posterior mean with the
         # normative value as prior (theta0: the unladen mass, gain 1): the cumulative
@@ -824,6 +845,7 @@ class VehicleEngine:
             sample.drive_voltage,
             sample.drive_current,
             sample.route_id,
+            sample.ambient_temperature,
         )
 
     # ------------------------------------------------------------------ rare events
@@ -896,6 +918,9 @@ class VehicleEngine:
     def _start_trip(self, route: Route, anchor: tuple[float, float, float, float, float]) -> None:
         self._anchor = (math.nan, math.nan, math.nan, math.nan, math.nan)
         active = self.profiles.active(route.id)
+        ctx = NEUTRAL
+        if self._context and active is not None:
+            ctx = start_prior(active.context, active.lookup, active.kind, self.ambient_c, anchor[0])
         start = prior.departure_prior(
             self._drive_theta0_for(route),
             self._drive_p0,
@@ -903,6 +928,8 @@ class VehicleEngine:
             self.recent,
             anchor[0],
             self._prior,
+            ctx.mass_factor,
+            ctx.aux_factor,
         )
         if active is None:
             lookup, kind, normative = None, "none", math.nan
@@ -930,6 +957,8 @@ class VehicleEngine:
             (start.mass_kg, start.mass_p),
             (start.aux_gain, start.aux_gain_p),
         )
+        trip.pace0 = ctx.pace_factor
+        trip.ambient_c = self.ambient_c
         if profile_ok:
             trip.checks = _ALWAYS | ck.PROFILE_OK
         if not self.has_drivetrain:
@@ -1064,6 +1093,8 @@ class VehicleEngine:
                 trip_id=trip.trip_id,
                 mass_kg=trip.mass_kg if trip.lookup is not None else trip.route.unladen_mass_kg,
                 has_drivetrain=self.has_drivetrain,
+                start_time_s=trip.t0,
+                ambient_c=trip.ambient_c,
             )
         except ValueError:
             trip.flags.add("trip_data_unhealthy")
@@ -1088,6 +1119,7 @@ class VehicleEngine:
             "prev": list(self._prev),
             "drive_theta0": self._drive_theta0,
             "recent": self.recent.to_list(),
+            "ambient_c": self.ambient_c,
         }
 
     def set_state(
@@ -1106,6 +1138,7 @@ class VehicleEngine:
         self._prev = (p[0], p[1], p[2], p[3], p[4])
         self._drive_theta0 = None if theta0 is None else float(theta0)
         self.recent = prior.RecentState.from_list([float(x) for x in state["recent"]])
+        self.ambient_c = float(state["ambient_c"])
         self.trip = trip
         self.completed = completed
 

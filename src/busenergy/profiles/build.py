@@ -79,6 +79,11 @@ class TripRecord:
         False when the bus reports no drive-train voltage/current: the record's builder then
         puts the battery energy into ``drive_energy_j`` and zeros into ``aux_energy_j``, so
         the RCI includes the auxiliaries. Recorded in the profile's provenance.
+    start_time_s : float
+        (issue 12 point 4) The trip's departure (anchor) time, epoch; NaN: not known [s].
+    ambient_c : float
+        (issue 12 point 4) Ambient temperature at departure (the last value the vehicle
+        reported up to it); NaN: not known [degC].
 
     Notes
     -----
@@ -96,6 +101,8 @@ class TripRecord:
     trip_id: str
     mass_kg: float
     has_drivetrain: bool = True
+    start_time_s: float = math.nan
+    ambient_c: float = math.nan
 
     def __post_init__(self) -> None:
         label = self.label
@@ -157,7 +164,11 @@ class TripRecord:
             arr = np.asarray(raw, dtype=np.float64)
             arrays[name] = arr - arr[0] if arr.ndim == 1 and arr.size else arr
         return cls(
-            **arrays,
+            time_s=arrays["time_s"],
+            distance_m=arrays["distance_m"],
+            drive_energy_j=arrays["drive_energy_j"],
+            aux_energy_j=arrays["aux_energy_j"],
+            battery_energy_j=arrays["battery_energy_j"],
             route_id=route_id,
             vehicle_id=vehicle_id,
             trip_id=trip_id,
@@ -234,6 +245,16 @@ class TripFacts:
         Mass of the record [kg].
     problems : tuple of str
         :meth:`TripRecord.health` of the record; empty when healthy.
+    start_time_s, ambient_c : float
+        (issue 12 point 4, the context fit of :mod:`busenergy.profiles.context`) The
+        record's departure time and ambient temperature (NaN: not known) [s], [degC].
+    duration_s : float
+        Running time of the trip [s].
+    aux_power_w : float
+        Mean auxiliary power over the trip (NaN without drive-train data) [W].
+    drive_kwh_kg : float
+        Drive energy per kg of the record's mass (with the auxiliaries on battery power
+        alone) [kWh/kg].
     """
 
     route_id: str
@@ -243,10 +264,16 @@ class TripFacts:
     n_samples: int
     mass_kg: float
     problems: tuple[str, ...] = ()
+    start_time_s: float = math.nan
+    ambient_c: float = math.nan
+    duration_s: float = math.nan
+    aux_power_w: float = math.nan
+    drive_kwh_kg: float = math.nan
 
     @classmethod
     def of(cls, record: TripRecord) -> TripFacts:
         """The facts of a record."""
+        c = _context_facts(record)
         return cls(
             route_id=record.route_id,
             vehicle_id=record.vehicle_id,
@@ -255,12 +282,36 @@ class TripFacts:
             n_samples=record.n_samples,
             mass_kg=record.mass_kg,
             problems=tuple(record.health()),
+            start_time_s=c["start_time_s"],
+            ambient_c=c["ambient_c"],
+            duration_s=c["duration_s"],
+            aux_power_w=c["aux_power_w"],
+            drive_kwh_kg=c["drive_kwh_kg"],
         )
 
     @property
     def key(self) -> tuple[str, str]:
         """(vehicle_id, trip_id): how the second pass recognises the trip."""
         return (self.vehicle_id, self.trip_id)
+
+
+def _context_facts(record: TripRecord) -> dict[str, float]:
+    """The per-trip features of the context fit (issue 12 point 4), NaN where not known."""
+    n = record.n_samples
+    duration = float(record.time_s[-1]) if n else math.nan
+    aux = math.nan
+    drive = math.nan
+    if n and duration > 0.0:
+        if record.has_drivetrain:
+            aux = float(record.aux_energy_j[-1]) / duration
+        drive = float(record.drive_energy_j[-1]) / _J_PER_KWH / record.mass_kg
+    return {
+        "start_time_s": float(record.start_time_s),
+        "ambient_c": float(record.ambient_c),
+        "duration_s": duration,
+        "aux_power_w": aux,
+        "drive_kwh_kg": drive,
+    }
 
 
 def distance_grid(length_m: float, grid_step_m: float) -> tuple[FloatArray, float]:

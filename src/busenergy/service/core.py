@@ -288,6 +288,7 @@ class FleetService:
                         s.drive_voltage,
                         s.drive_current,
                         s.route_id,
+                        s.ambient_temperature,
                     )
                     if p is not None:
                         preds.append(p)

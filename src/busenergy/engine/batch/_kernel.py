@@ -227,8 +227,11 @@ F_END = F_PREV + 5  # 5 values: the trip's end snapshot
     # charging while standing (issue 8): energy fed in, previous sample standing (1.0)
     F_CHARGED_J,
     F_PREV_STAND,
-) = range(F_END + 5, F_END + 38)
-F_SIZE = F_END + 38
+    # context at departure (issue 12 points 4-5): the pace of the remaining running time,
+    # set by Python at the trip start (_Trip.pace0)
+    F_PACE0,
+) = range(F_END + 5, F_END + 39)
+F_SIZE = F_END + 39
 
 # parameters pf[...] (floats) and pi[...] (integers), from EngineSettings
 (
@@ -924,13 +927,14 @@ def _estimate(  # type: ignore[no-untyped-def]
     psi_tot = fs[F_PSI_TOT]
     source_kwh = m * psi_tot + n * aux_tot
     progress = d * fs[F_INV_LEN]
-    pace = el / t_ref_d if t_ref_d > 60.0 else 1.0
+    p0 = fs[F_PACE0]
+    pace = el / t_ref_d if t_ref_d > 60.0 else p0
     if pace > 2.0:
         pace = 2.0
     elif pace < 0.5:
         pace = 0.5
     if progress < 1.0:
-        pace = 1.0 + (pace - 1.0) * progress
+        pace = p0 + (pace - p0) * progress
     # the remainder's corrections: half-share weight times the evidence ramp (issue 8)
     m_rem = m
     h = pf[P_MASS_HALF] if drivetrain else pf[P_BATTERY_HALF]

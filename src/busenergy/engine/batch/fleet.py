@@ -34,7 +34,8 @@ import pyarrow.compute as pc
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
 from busenergy.engine.batch import _kernel as kn
-from busenergy.engine.fleet import STEP_COLUMNS
+from busenergy.engine.context import NEUTRAL, start_prior
+from busenergy.engine.fleet import AMBIENT_COLUMN, STEP_COLUMNS
 from busenergy.engine.learning import ActiveProfile, fleet_learning
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.split import CHARGING, battery_only_aux_j
@@ -77,7 +78,7 @@ HONOURED_SETTINGS = frozenset(
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
         "aux_ramp_from_share aux_ramp_to_share interval_low_pct interval_high_pct "
         "interval_filter_z prior_recent_share prior_mass_tau_s prior_aux_tau_s "
-        "battery_only_split"
+        "battery_only_split context_profiles"
     ).split()
 )
 
@@ -173,6 +174,18 @@ class _Tables:
 _EMPTY = np.zeros(1, dtype=np.float64)
 
 
+def _forward_filled(values: np.ndarray, before: float) -> np.ndarray:
+    """Per row, the last finite value up to it (``before`` until the first) [unit of values]."""
+    n = values.shape[0]
+    finite = np.isfinite(values)
+    if not finite.any():
+        return np.full(n, before)
+    idx = np.where(finite, np.arange(n), -1)
+    np.maximum.accumulate(idx, out=idx)
+    out: np.ndarray = np.where(idx >= 0, values[np.maximum(idx, 0)], before)
+    return out
+
+
 class _Vehicle:
     """One vehicle's kernel state, recorder buffer and the trip Python knows of."""
 
@@ -190,6 +203,8 @@ class _Vehicle:
         "profile_kind",
         "completed",
         "recent",
+        "ambient_c",
+        "trip_ambient_c",
     )
 
     def __init__(self, vehicle_id: str, n_routes: int, has_drivetrain: bool) -> None:
@@ -202,6 +217,9 @@ class _Vehicle:
         self.profile_kind = "none"
         self.completed: list[TripSummary] = []
         self.recent = prior.UNKNOWN
+        #: The last finite ambient temperature the vehicle reported (issue 12) [degC].
+        self.ambient_c = math.nan
+        self.trip_ambient_c = math.nan
 
     def grow(self) -> None:
         n = self.rec[0].shape[0]
@@ -368,6 +386,11 @@ class BatchFleet:
             vcodes, vids_index = pd.factorize(np.asarray(vids, dtype=object)[vcodes], sort=False)
             vids = [str(v) for v in vids_index]
         cols = [part[c].to_numpy(dtype=np.float64, na_value=np.nan) for c in STEP_COLUMNS]
+        # (issue 12) the ambient temperature rides along after the step columns
+        if AMBIENT_COLUMN in part.columns:
+            cols.append(part[AMBIENT_COLUMN].to_numpy(dtype=np.float64, na_value=np.nan))
+        else:
+            cols.append(np.full(len(part), np.nan))
         return vcodes, vids, cols, self._route_codes(part["route_id"])
 
     def _arrow_inputs(
@@ -383,6 +406,11 @@ class BatchFleet:
         vcodes, vids = arrow_codes(part.column("vehicle_id"))
         # copies: the kernel takes writable arrays (read-only ones are another signature)
         cols = [np.array(arrow_numbers(part.column(c))) for c in STEP_COLUMNS]
+        # (issue 12) the ambient temperature rides along after the step columns
+        if AMBIENT_COLUMN in part.column_names:
+            cols.append(np.array(arrow_numbers(part.column(AMBIENT_COLUMN))))
+        else:
+            cols.append(np.full(part.num_rows, np.nan))
         rcodes, rids = arrow_codes(part.column("route_id"))
         return vcodes, vids, cols, self._codes_of(rcodes, rids)
 
@@ -422,15 +450,23 @@ class BatchFleet:
             view = [c[s0:s1] for c in cols]
             spans.append((veh, s0, view, rcode[s0:s1], rows[s0:s1]))
             self._run(k, spans, out, outi, heap)
+        ambient = [_forward_filled(view[-1], veh.ambient_c) for veh, _, view, *_ in spans]
         while heap:
             _, k = heapq.heappop(heap)
             veh = spans[k][0]
             ret = veh.st[kn.S_PENDING]
             if ret:
-                self._start_trip(veh)
+                # the vehicle's last ambient temperature up to the departure row, as the
+                # per-sample engine keeps it (VehicleEngine.step)
+                amb = ambient[k]
+                ev = int(veh.st[kn.S_EV_I])
+                self._start_trip(veh, float(amb[ev]) if amb.size else veh.ambient_c)
             else:
                 self._end_trip(veh)
             self._run(k, spans, out, outi, heap)
+        for veh_k, amb in zip(vehicles, ambient, strict=True):
+            if amb.size:
+                veh_k.ambient_c = float(amb[-1])
         if len(spans) == 1:  # one vehicle: its rows are in row order already
             used_n = int(spans[0][0].st[kn.S_OUT_N])
             if used_n == 0:
@@ -455,7 +491,7 @@ class BatchFleet:
     ) -> None:
         """Run vehicle ``k`` of the window up to its next shared event (pushed on the heap)."""
         veh, s0, view, rcode, rows = spans[k]
-        t, lat, lon, hdg, spd, odo, vb, ib, vd, idr = view
+        t, lat, lon, hdg, spd, odo, vb, ib, vd, idr = view[: len(STEP_COLUMNS)]
         while True:
             tb = veh.tables
             if tb is None:
@@ -477,13 +513,16 @@ class BatchFleet:
             return
 
     # ------------------------------------------------------------------ shared events
-    def _start_trip(self, veh: _Vehicle) -> None:
+    def _start_trip(self, veh: _Vehicle, ambient_c: float) -> None:
         """VehicleEngine._start_trip: the profile, trip id, limits, flags of a new trip."""
         fs, st = veh.fs, veh.st
         ri = int(st[kn.S_ROUTE])
         route = self.routes.routes[ri]
         anchor_t = float(fs[kn.F_ANCHOR])
         active = self.profiles.active(route.id)
+        ctx = NEUTRAL
+        if self.settings.context_profiles and active is not None:
+            ctx = start_prior(active.context, active.lookup, active.kind, ambient_c, anchor_t)
         start = prior.departure_prior(
             route.unladen_mass_kg,
             self._drive_p0,
@@ -491,9 +530,13 @@ class BatchFleet:
             veh.recent,
             anchor_t,
             self._prior,
+            ctx.mass_factor,
+            ctx.aux_factor,
         )
         fs[kn.F_MASS0] = start.mass_kg
         fs[kn.F_GAIN0] = start.aux_gain
+        fs[kn.F_PACE0] = ctx.pace_factor
+        veh.trip_ambient_c = ambient_c
         if active is None:
             tables, kind, normative, profile_ok = None, "none", math.nan, False
         else:
@@ -647,6 +690,8 @@ class BatchFleet:
                 trip_id=veh.trip_id,
                 mass_kg=float(veh.fs[kn.F_MASS]) if has_lookup else unladen_mass_kg,
                 has_drivetrain=self.has_drivetrain,
+                start_time_s=float(veh.fs[kn.F_T0]),
+                ambient_c=veh.trip_ambient_c,
             )
         except ValueError:
             return None
