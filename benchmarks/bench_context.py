@@ -2,7 +2,8 @@
 
     python benchmarks/bench_context.py [--cases 401:3:2026-01-19:2026-01-22,...]
                                        [--buses 2] [--days 3] [--eval-buses 3]
-                                       [--engine sample|batch]
+                                       [--engine sample|batch] [--settings prior,both]
+                                       [--no-ambient]
 
 Issue 12, points 4 and 5. Each case ``route:seed:train_start:eval_date[:mix_start]``
 simulates ``--days`` training days of ``--buses`` buses from ``train_start`` (seed), and,
@@ -14,7 +15,8 @@ buses, other weather) with learning on. Four engine settings, all else default:
 default), ``context`` (the context only) and ``both``. Prints per case and setting the
 mean over trips of |forecast - measured| / measured [%] at departure (the trip's first
 projection) and at 10, 25, 50 and 90 % of the distance, and the all-cases means as
-ratios to ``prior`` (today's default) in the same process.
+ratios to ``prior`` (the departure prior alone) in the same process. ``--no-ambient``
+drops the ``ambient_temperature`` column (telemetry without it).
 """
 
 from __future__ import annotations
@@ -62,7 +64,9 @@ def _simulate(route: str, start: str, days: int, buses: int, seed: int) -> pd.Da
         vehicle_prefix=f"bus{seed}-",
     )
     tel = simulate_fleet(cfg).telemetry
-    return tel.assign(vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str))
+    return tel.assign(
+        vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str)
+    )
 
 
 SETTINGS = {
@@ -81,6 +85,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--eval-buses", type=int, default=3)
     ap.add_argument("--engine", default="sample", choices=("sample", "batch"))
     ap.add_argument("--settings", default=",".join(SETTINGS))
+    ap.add_argument(
+        "--no-ambient",
+        action="store_true",
+        help="drop the ambient_temperature column (training and held out)",
+    )
     args = ap.parse_args(argv)
     names = args.settings.split(",")
     totals: dict[str, list[pd.DataFrame]] = {n: [] for n in names}
@@ -96,6 +105,9 @@ def main(argv: list[str] | None = None) -> None:
                 ignore_index=True,
             ).sort_values("time", kind="stable")
         valid = _simulate(route, eval_date, 1, args.eval_buses, seed + 1000)
+        if args.no_ambient:
+            train = train.drop(columns=["ambient_temperature"])
+            valid = valid.drop(columns=["ambient_temperature"])
         print(
             f"\n{route} seed {seed}: train {args.buses} buses x {args.days} days from {start}"
             + (f" and from {mix}" if mix else "")
@@ -137,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
                 totals[name].append(errors)
                 m = errors[list(COLUMNS)].mean()
                 print(f"  {name:>8s} {len(errors):6d} " + " ".join(f"{m[c]:9.2f}" for c in COLUMNS))
-    print("\nall cases, mean over trips [%] (ratio to 'prior', today's default)")
+    print("\nall cases, mean over trips [%] (ratio to 'prior')")
     print(f"{'setting':>8s} " + " ".join(f"{h:>13s}" for h in HEADS))
     ref = pd.concat(totals["prior"])[list(COLUMNS)].mean() if "prior" in totals else None
     for name in names:

@@ -644,6 +644,14 @@ def evaluate_cmd(
             "comparison.html).",
         ),
     ] = False,
+    context: Annotated[
+        bool,
+        typer.Option(
+            "--context/--no-context",
+            help="Start each trip from its context (ambient temperature, time of day, day "
+            "type: the route's context model from the training days; issue 12).",
+        ),
+    ] = True,  # EngineSettings.context_profiles's default
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -675,7 +683,10 @@ def evaluate_cmd(
             train, validation = split_days(source, validation_days=validation_days)
             truth_frame = pd.read_csv(truth) if truth is not None else None
             settings = EngineSettings(
-                estimator=estimator, projection=projection, update_history_trips=history
+                estimator=estimator,
+                projection=projection,
+                update_history_trips=history,
+                context_profiles=context,
             )
             out_dir.mkdir(parents=True, exist_ok=True)
             api = EngineApi(

@@ -569,7 +569,7 @@ def _with_context(store: MemoryStore, routes: RouteSet) -> MemoryStore:
         aux = TemperatureFit("v", (lk.aux_power_mean_w * 0.6, 300.0, 150.0),
                              lk.aux_power_mean_w, -10.0, 30.0, 1.0, 2.0)  # fmt: skip
         cells = [f"{d}/{b}" for d in ("weekday", "saturday", "sunday") for b in range(5)]
-        pace = CellFactors({c: 1.0 + 0.02 * i for i, c in enumerate(cells)}, 2.0, 0.1, 0.2)
+        pace = CellFactors({c: 1.06 + 0.02 * i for i, c in enumerate(cells)}, 2.0, 0.1, 0.2)
         load = CellFactors({c: 1.05 - 0.01 * i for i, c in enumerate(cells)}, 2.0, 0.1, 0.2)
         ctx = ContextModel(rid, 20, 0.0, aux, None, pace, load, lk.duration_s,
                            lk.aux_power_mean_w, lk.psi_drive_total_kwh_kg)  # fmt: skip
@@ -608,7 +608,7 @@ def test_context_changes_the_kernel_output(clean_day, clean_store):
     tel, routes = clean_day
     table = _table(_ambient_runs(tel))
     store = _with_context(clean_store, routes)
-    base = EngineSettings(learning=False, prior_recent_share=0.0)
+    base = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=False)
     p0 = _batch_predictions(table, routes, store, base)
     p1 = _batch_predictions(table, routes, store, replace(base, context_profiles=True))
     assert len(p1) == len(p0)

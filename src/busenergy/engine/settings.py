@@ -163,8 +163,12 @@ class EngineSettings:
         time (:func:`busenergy.engine.context.start_prior`); the departure prior carries
         the last trip's deviations from those references. A route whose base profile has
         no context model starts as without it; without ``ambient_temperature`` the
-        temperature part is left out. ``normative_kwh`` stays the source's. README,
-        "Context at departure", gives the held-out figures.
+        temperature part is left out. ``normative_kwh`` stays the source's. On by
+        default: on held-out days (``benchmarks/bench_context.py``, 8 cases of lines 401,
+        BT and CNS-130, other seeds, dates and seasons than any choice was made on) the
+        error at departure fell 6.10 -> 4.69 % and 5.77 -> 4.71 % (with the departure
+        prior, against it alone), at 10 % 5.01 -> 4.67 and 5.10 -> 4.76 %, from 25 % on
+        within 0.02 points; docs/context.md.
     """
 
     estimator: str = "kalman"
@@ -205,7 +209,7 @@ class EngineSettings:
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
     battery_only_split: bool = False
-    context_profiles: bool = False
+    context_profiles: bool = True
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):

@@ -57,6 +57,8 @@ SOURCE_SETTINGS: dict[str, Any] = {
     "mass_ramp_to_share": 0.0,
     "aux_ramp_from_share": 0.0,
     "aux_ramp_to_share": 0.0,
+    # issue 12 points 4-5: the source knew no context
+    "context_profiles": False,
 }
 
 #: Methods in the order the tables show them.

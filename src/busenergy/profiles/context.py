@@ -90,11 +90,11 @@ class TemperatureFit:
         ``v``: (a, b_heat, b_cool) with P = a + b_heat max(T0 - T, 0) + b_cool max(T -
         T0, 0); ``line``: (a, b) with y = a + b T [unit of the quantity, per K].
     mean : float
-        The quantity's mean over the training trips (factor 1) [unit of the quantity].
+        The quantity's mean over the training trips (factor 1) [any].
     t_min_c, t_max_c : float
         Training temperature range [degC].
     loo_rms, const_loo_rms : float
-        Leave-one-out RMS error of the fit and of a constant [unit of the quantity].
+        Leave-one-out RMS error of the fit and of a constant [any].
     """
 
     kind: str
@@ -310,7 +310,7 @@ def fit_temperature(
     ambient_c : ndarray
         Per trip, ambient temperature at departure, shape (n_trips,) [degC].
     y : ndarray
-        Per trip, the quantity, shape (n_trips,) [unit of the quantity].
+        Per trip, the quantity, shape (n_trips,) [any].
     kind : str
         ``v`` or ``line``.
     min_span_k : float

@@ -175,7 +175,7 @@ _EMPTY = np.zeros(1, dtype=np.float64)
 
 
 def _forward_filled(values: np.ndarray, before: float) -> np.ndarray:
-    """Per row, the last finite value up to it (``before`` until the first) [unit of values]."""
+    """Per row, the last finite value up to it (``before`` until the first) [any]."""
     n = values.shape[0]
     finite = np.isfinite(values)
     if not finite.any():

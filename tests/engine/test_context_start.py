@@ -73,7 +73,7 @@ def test_a_cold_day_starts_from_its_temperature():
     departure must fall to less than half. Breaking the factor (aux_factor = 1) fails.
     """
     cold = _day(0, -10.0, 99).assign(time=lambda f: f["time"] + 30 * DAY_S)
-    off = EngineSettings(learning=False, prior_recent_share=0.0)
+    off = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=False)
     on = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=True)
     err_off, _ = _first_errors(off, cold)
     err_on, res = _first_errors(on, cold)
@@ -98,7 +98,7 @@ def test_with_the_prior_a_cold_day_is_not_counted_twice():
     assert gains0[0] == pytest.approx(16400.0 / 10933.3, rel=0.01)
     assert np.all(gains0 < 1.75) and np.all(gains0 > 1.25)
     # and the context still helps on top of the prior (the first trip knows nothing else)
-    err_prior, _ = _first_errors(EngineSettings(learning=False), cold)
+    err_prior, _ = _first_errors(EngineSettings(learning=False, context_profiles=False), cold)
     assert np.abs(err).mean() < 0.8 * np.abs(err_prior).mean()
 
 
@@ -109,7 +109,7 @@ def test_without_ambient_temperature_nothing_changes():
     ctx = ContextModel.from_dict(store.load_profile("T-A", "base").provenance["context"])
     assert ctx.aux is None and ctx.drive is None
     cold = _day(0, -10.0, 99, ambient=False).assign(time=lambda f: f["time"] + 30 * DAY_S)
-    off = EngineSettings(learning=False, prior_recent_share=0.0)
+    off = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=False)
     on = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=True)
     _, r_off = _first_errors(off, cold, ambient=False)
     _, r_on = _first_errors(on, cold, ambient=False)
