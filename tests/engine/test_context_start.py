@@ -103,21 +103,34 @@ def test_with_the_prior_a_cold_day_is_not_counted_twice():
 
 
 def test_without_ambient_temperature_nothing_changes():
-    # the training telemetry had no ambient column: no temperature fit, and the trips
-    # start as without the context (the same first forecasts to the last bit)
+    # the training telemetry had no ambient column: no temperature fit
     store, _ = _store_frame(False)
     ctx = ContextModel.from_dict(store.load_profile("T-A", "base").provenance["context"])
     assert ctx.aux is None and ctx.drive is None
+
+
+def test_trips_without_ambient_temperature_start_as_before():
+    """Held-out telemetry without ambient_temperature: the same predictions to the last
+    bit, even where the model has a temperature fit and running-time cells (the cells
+    alone made line 401's departure error worse: benchmarks/bench_context.py
+    --no-ambient)."""
+    import copy
+    from dataclasses import replace
+
+    from busenergy.profiles.context import CellFactors
+
+    store = copy.deepcopy(_store_frame(True)[0])
+    for rid in ("T-A", "T-B"):
+        prof = store.load_profile(rid, "base")
+        ctx = ContextModel.from_dict(prof.provenance["context"])
+        cells = {f"{d}/{b}": 1.2 for d in ("weekday", "saturday", "sunday") for b in range(5)}
+        ctx = replace(ctx, pace=CellFactors(cells, 1.0, 0.1, 0.2))
+        assert ctx.aux is not None
+        store.save_profile(replace(prof, provenance=dict(prof.provenance, context=ctx.to_dict())))
     cold = _day(0, -10.0, 99, ambient=False).assign(time=lambda f: f["time"] + 30 * DAY_S)
-    off = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=False)
-    on = EngineSettings(learning=False, prior_recent_share=0.0, context_profiles=True)
-    _, r_off = _first_errors(off, cold, ambient=False)
-    _, r_on = _first_errors(on, cold, ambient=False)
-    g_off = r_off.predictions.groupby("trip", sort=False)["aux_gain"].first().to_numpy()
-    g_on = r_on.predictions.groupby("trip", sort=False)["aux_gain"].first().to_numpy()
-    np.testing.assert_array_equal(g_on, g_off)
-    if not (ctx.pace.factors or ctx.load.factors):  # no cell either: the same numbers
-        np.testing.assert_array_equal(
-            r_on.predictions["projected_kwh"].to_numpy(),
-            r_off.predictions["projected_kwh"].to_numpy(),
-        )
+    results = []
+    for on in (False, True):
+        s = EngineSettings(learning=False, context_profiles=on)
+        results.append(replay(table(cold), route_set(), copy.deepcopy(store), s))
+    pd.testing.assert_frame_equal(results[1].predictions, results[0].predictions)
+    pd.testing.assert_frame_equal(results[1].trips, results[0].trips)

@@ -132,8 +132,8 @@ def test_start_prior_factors_and_updated_profiles():
     assert u.pace_factor == pytest.approx(1.1 / 1.1, rel=1e-12)
     assert u.mass_factor == 1.0
     assert start_prior(None, _lookup(), "base", 1.0, at8) is NEUTRAL
-    nan_t = start_prior(m, _lookup(), "base", math.nan, at8)
-    assert nan_t.aux_factor == 1.0 and nan_t.pace_factor == 1.1
+    # no temperature known (no ambient column): no context at all, as before
+    assert start_prior(m, _lookup(), "base", math.nan, at8) is NEUTRAL
 
 
 def test_prior_carries_deviations_from_the_context_reference():

@@ -4,7 +4,8 @@ Both engines (:class:`~busenergy.engine.vehicle.VehicleEngine` and
 :class:`~busenergy.engine.batch.fleet.BatchFleet`) call :func:`start_prior` at each trip
 start (in Python; the kernel takes the results from its state arrays) when
 ``EngineSettings.context_profiles`` is on and the route's base profile carries a context
-model (:mod:`busenergy.profiles.context`, fitted at ``profile build``). Pure function.
+model (:mod:`busenergy.profiles.context`, fitted at ``profile build``), and the bus has
+reported an ambient temperature (else every factor is 1, as before). Pure function.
 
 What the factors do:
 
@@ -106,9 +107,13 @@ def start_prior(
     Returns
     -------
     StartContext
-        Factors within :data:`FACTOR_BOUNDS`; 1 for a part the model lacks or a NaN input.
+        Factors within :data:`FACTOR_BOUNDS`; 1 for a part the model lacks.
+        :data:`NEUTRAL` when no ambient temperature is known: telemetry without the
+        column starts trips exactly as before (the cells alone made the departure error
+        worse on line 401 trained in January, held out in July: 6.61 -> 7.17 %,
+        ``benchmarks/bench_context.py --no-ambient``; BT in January 3.80 -> 3.72 %).
     """
-    if model is None or model.empty:
+    if model is None or model.empty or not math.isfinite(ambient_c):
         return NEUTRAL
     cell = cell_of(departure_time_s, model.utc_offset_h)
     aux = 1.0 if model.aux is None else model.aux.factor(ambient_c)
