@@ -134,3 +134,23 @@ def test_trips_without_ambient_temperature_start_as_before():
         results.append(replay(table(cold), route_set(), copy.deepcopy(store), s))
     pd.testing.assert_frame_equal(results[1].predictions, results[0].predictions)
     pd.testing.assert_frame_equal(results[1].trips, results[0].trips)
+
+
+def test_battery_only_trips_start_as_before():
+    # no drive-train columns: no context, as no departure prior (issue 8's guarantee on
+    # BT failed at 10 % with it: tests/evaluate/test_guarantee.py)
+    import copy
+
+    cold = (
+        _day(0, -10.0, 99)
+        .assign(time=lambda f: f["time"] + 30 * DAY_S)
+        .drop(columns=["drive_voltage", "drive_current"])
+    )
+    assert not table(cold).has_drivetrain
+    store = _store_frame(True)[0]
+    results = []
+    for on in (False, True):
+        s = EngineSettings(learning=False, context_profiles=on)
+        results.append(replay(table(cold), route_set(), copy.deepcopy(store), s))
+    assert len(results[0].trips) == 4
+    pd.testing.assert_frame_equal(results[1].predictions, results[0].predictions)

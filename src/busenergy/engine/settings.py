@@ -162,8 +162,10 @@ class EngineSettings:
         departure's time-of-day band and day type, and the pace of the remaining running
         time (:func:`busenergy.engine.context.start_prior`); the departure prior carries
         the last trip's deviations from those references. A route whose base profile has
-        no context model, or a bus that has reported no ``ambient_temperature`` yet,
-        starts trips exactly as without it. ``normative_kwh`` stays the source's. On by
+        no context model, a bus that has reported no ``ambient_temperature`` yet, or
+        telemetry on battery power alone (as for the departure prior: there issue 8's
+        guarantee failed at 10 % on BT, 6.90 vs 6.72 % pre-trip) starts trips exactly as
+        without it. ``normative_kwh`` stays the source's. On by
         default: on held-out days (``benchmarks/bench_context.py``, 8 cases of lines 401,
         BT and CNS-130, other seeds, dates and seasons than any choice was made on) the
         error at departure fell 6.10 -> 4.69 % and 5.77 -> 4.71 % (with the departure

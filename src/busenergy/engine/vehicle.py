@@ -919,7 +919,10 @@ class VehicleEngine:
         self._anchor = (math.nan, math.nan, math.nan, math.nan, math.nan)
         active = self.profiles.active(route.id)
         ctx = NEUTRAL
-        if self._context and active is not None:
+        # (issue 12) on battery power alone no context, as no departure prior: the load
+        # cells then scale the auxiliaries too (BT battery only: the 10 % forecast worse
+        # than pre-trip, 6.90 vs 6.72 %, tests/evaluate/test_guarantee.py)
+        if self._context and self.has_drivetrain and active is not None:
             ctx = start_prior(active.context, active.lookup, active.kind, self.ambient_c, anchor[0])
         start = prior.departure_prior(
             self._drive_theta0_for(route),

@@ -521,7 +521,7 @@ class BatchFleet:
         anchor_t = float(fs[kn.F_ANCHOR])
         active = self.profiles.active(route.id)
         ctx = NEUTRAL
-        if self.settings.context_profiles and active is not None:
+        if self.settings.context_profiles and self.has_drivetrain and active is not None:
             ctx = start_prior(active.context, active.lookup, active.kind, ambient_c, anchor_t)
         start = prior.departure_prior(
             route.unladen_mass_kg,
