@@ -163,6 +163,22 @@ class EngineSettings:
         more than the early forecast error, so issue 8's guarantee (forecast no worse
         than pre-trip) fails at 10 and 25 % (``benchmarks/battery_only.py --split``).
         Ignored with drive-train data.
+    context_profiles : bool
+        (issue 12 points 4 and 5) Start each trip from its context: the route's context
+        model (fitted at ``profile build``, :mod:`busenergy.profiles.context`) gives the
+        aux gain's and the mass's references at the current ambient temperature and the
+        departure's time-of-day band and day type, and the pace of the remaining running
+        time (:func:`busenergy.engine.context.start_prior`); the departure prior carries
+        the last trip's deviations from those references. A route whose base profile has
+        no context model, a bus that has reported no ``ambient_temperature`` yet, or
+        telemetry on battery power alone (as for the departure prior: there issue 8's
+        guarantee failed at 10 % on BT, 6.90 vs 6.72 % pre-trip) starts trips exactly as
+        without it. ``normative_kwh`` stays the source's. On by
+        default: on held-out days (``benchmarks/bench_context.py``, 8 cases of lines 401,
+        BT and CNS-130, other seeds, dates and seasons than any choice was made on) the
+        error at departure fell 6.10 -> 4.69 % and 5.77 -> 4.71 % (with the departure
+        prior, against it alone), at 10 % 5.01 -> 4.67 and 5.10 -> 4.76 %, from 25 % on
+        within 0.02 points; docs/context.md.
     """
 
     estimator: str = "kalman"
@@ -203,6 +219,7 @@ class EngineSettings:
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
     battery_only_split: bool = False
+    context_profiles: bool = True
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -277,6 +294,11 @@ class EngineSettings:
             raise InputError(
                 f"engine setting battery_only_split must be true or false, got "
                 f"{self.battery_only_split!r}"
+            )
+        if not isinstance(self.context_profiles, bool):
+            raise InputError(
+                f"engine setting context_profiles must be true or false, got "
+                f"{self.context_profiles!r}"
             )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")
