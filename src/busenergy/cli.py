@@ -502,6 +502,13 @@ def replay_cmd(
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
     power_sampling: PowerSamplingOpt = "instant",
     engine: EngineOpt = "batch",
+    path_matching: Annotated[
+        bool,
+        typer.Option(
+            help="Follow trips along the routes file's polylines: recognise the route when "
+            "route_id is empty or wrong, flag diversions (per-sample engine).",
+        ),
+    ] = False,
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
@@ -527,6 +534,7 @@ def replay_cmd(
             learning=learning,
             update_history_trips=history,
             power_sampling=power_sampling,
+            path_matching=path_matching,
         )
         route_set = load_routes(routes)
         _check_output("--out", out_path)
@@ -739,7 +747,8 @@ def simulate_cmd(
         str,
         typer.Option(
             help="Comma-separated faults: high_rate, duplicates, "
-            "gaps, nan_current, no_drivetrain, diversion, all."
+            "gaps, nan_current, no_drivetrain, diversion, detour, no_route_id, "
+            "wrong_route_id, all."
         ),
     ] = "",
     charger: Annotated[bool, typer.Option(help="Opportunity chargers at terminals.")] = True,

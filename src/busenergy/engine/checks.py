@@ -18,6 +18,12 @@ PROFILE_OK = 1 << 7
 #: a prediction was produced for this sample and its values are finite; the engine cannot
 #: know whether a transport delivered it (an output layer that knows may clear the bit)
 OUTPUT_OK = 1 << 8
+#: (issue 12 point 8) the bus is on its route's reference path, or the route has none to
+#: compare with (or path matching is off); cleared while a diversion is flagged
+ON_PATH_OK = 1 << 9
+#: (issue 12 point 8) the trip's route is certain: no other candidate route still fits the
+#: track (cleared while routes that share the departure have not split yet)
+ROUTE_OK = 1 << 10
 
 CHECKS: dict[str, int] = {
     "can_ok": CAN_OK,
@@ -29,6 +35,8 @@ CHECKS: dict[str, int] = {
     "reliability_ok": RELIABILITY_OK,
     "profile_ok": PROFILE_OK,
     "output_ok": OUTPUT_OK,
+    "on_path_ok": ON_PATH_OK,
+    "route_ok": ROUTE_OK,
 }
 
 

@@ -17,6 +17,9 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from busenergy.engine.split import CHARGING
+
+#: Flag of a trip that left its route's reference path (issue 12 point 8).
+DIVERTED = "diverted"
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
@@ -173,6 +176,10 @@ class Learner:
         if CHARGING in flags:
             # (issue 8) a charger fed the battery during the trip: its measured energy is
             # not the trip's, nothing to learn from
+            tp = None
+        if DIVERTED in flags:
+            # (issue 12 point 8) the trip left its route's path: its distances are not the
+            # route's, nothing to learn from
             tp = None
         if not math.isfinite(summary.measured_kwh) or summary.measured_kwh == 0.0:
             if tp is not None:

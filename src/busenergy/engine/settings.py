@@ -155,6 +155,29 @@ class EngineSettings:
         more than the early forecast error, so issue 8's guarantee (forecast no worse
         than pre-trip) fails at 10 and 25 % (``benchmarks/battery_only.py --split``).
         Ignored with drive-train data.
+    path_matching : bool
+        (issue 12 point 8) Follow each trip along its route's reference path (the routes
+        file's ``polyline``; :mod:`busenergy.routes.paths`): recognise the route from
+        the GPS track when the ``route_id`` column is empty, unknown or wrong (every route's
+        start zone is a candidate, the scheduled ones first; candidates that share the
+        departure are told apart by which path the bus keeps to), and flag a diversion
+        (the trip's distance progress freezes at the last on-path point, energy is
+        integrated on, the remainder's auxiliary part follows time; on rejoining, progress
+        resumes from where the bus rejoined). Routes without a ``polyline`` behave as
+        before. Off by default; the batch kernel does not reproduce it (replay falls back
+        to the per-sample engine with a notice).
+    path_on_m, path_off_m, path_off_after_m : float
+        (issue 12 point 8) Within ``path_on_m`` of the path the bus is on it (rejoining);
+        farther than ``path_off_m`` over ``path_off_after_m`` of odometer it has left it
+        [m], [m], [m].
+    diversion_max_m, diversion_max_s : float
+        (issue 12 point 8) A diverted trip that has driven this far, or this long, since
+        its last on-path point without rejoining is not coming back: it ends as abandoned,
+        flagged ``left_route`` and ``diverted`` [m], [s].
+    recognise_within_m : float
+        (issue 12 point 8) Candidate routes sharing the departure are compared over at most
+        this much of the trip; when several still fit (their paths have not split), the
+        trip keeps the first (scheduled) one, flagged ``route_ambiguous`` [m].
     """
 
     estimator: str = "kalman"
@@ -195,6 +218,13 @@ class EngineSettings:
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
     battery_only_split: bool = False
+    path_matching: bool = False
+    path_on_m: float = 30.0
+    path_off_m: float = 60.0
+    path_off_after_m: float = 60.0
+    diversion_max_m: float = 5000.0
+    diversion_max_s: float = 1200.0
+    recognise_within_m: float = 3000.0
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -269,6 +299,26 @@ class EngineSettings:
             raise InputError(
                 f"engine setting battery_only_split must be true or false, got "
                 f"{self.battery_only_split!r}"
+            )
+        if not isinstance(self.path_matching, bool):
+            raise InputError(
+                f"engine setting path_matching must be true or false, got {self.path_matching!r}"
+            )
+        for name in (
+            "path_on_m",
+            "path_off_m",
+            "path_off_after_m",
+            "diversion_max_m",
+            "diversion_max_s",
+            "recognise_within_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InputError(f"engine setting {name} must be finite and > 0, got {value}")
+        if self.path_on_m > self.path_off_m:
+            raise InputError(
+                f"engine setting path_on_m ({self.path_on_m}) must not exceed path_off_m "
+                f"({self.path_off_m})"
             )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")

@@ -30,7 +30,8 @@ from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.estimators import get_estimator
 from busenergy.profiles import ProfileLookup, TripRecord
 from busenergy.records import Prediction, Sample, TripSummary
-from busenergy.routes.config import Route, RouteSet
+from busenergy.routes.config import Route, RouteSet, heading_difference_deg
+from busenergy.routes import paths as rp
 from busenergy.routes.detector import (
     ABANDON,
     ANCHOR,
@@ -55,8 +56,34 @@ UNPROFILED_SPEED_M_S = 3.0
 MAX_DT_SCALE = 600.0
 #: Bits every prediction of a trip starts from; PROFILE_OK is added per trip (a healthy
 #: profile, none passed over), OUTPUT_OK per sample (finite values).
-_ALWAYS = ck.ESTIMATION_ACTIVE
+#: (issue 12 point 8) ON_PATH_OK and ROUTE_OK too: cleared while a diversion is flagged or
+#: candidate routes have not split yet.
+_ALWAYS = ck.ESTIMATION_ACTIVE | ck.ON_PATH_OK | ck.ROUTE_OK
 _ERRORS_OK = ck.DRIVE_OK | ck.AUX_OK | ck.TOTAL_OK
+
+
+#: (issue 12 point 8) Reference paths per route set, parsed once for all vehicles: keyed by
+#: ``id`` of the RouteSet, which the entry keeps alive (so the id is not reused).
+_PATH_CACHE: dict[int, tuple[RouteSet, dict[str, rp.RoutePath]]] = {}
+
+
+def paths_of(routes: RouteSet) -> dict[str, rp.RoutePath]:
+    """The reference paths of the routes that have a ``polyline`` (issue 12 point 8).
+
+    Raises RoutesError for a malformed ``polyline`` (the message names the route).
+    """
+    hit = _PATH_CACHE.get(id(routes))
+    if hit is not None and hit[0] is routes:
+        return hit[1]
+    out: dict[str, rp.RoutePath] = {}
+    for r in routes.routes:
+        p = rp.path_of(r)
+        if p is not None:
+            out[r.id] = p
+    if len(_PATH_CACHE) > 64:
+        _PATH_CACHE.clear()
+    _PATH_CACHE[id(routes)] = (routes, out)
+    return out
 
 
 def reliability_error_pct(
@@ -96,6 +123,10 @@ def reliability_error_pct(
     if a < 0.0:
         a = -a
     return (a + bridged_kwh) / d * 100.0
+
+
+def _in_start_box(zone: Any, lat_deg: float, lon_deg: float) -> bool:
+    return abs(lat_deg - zone.lat) < zone.lat_range and abs(lon_deg - zone.lon) < zone.lon_range
 
 
 def reliability_pct(error_pct: float) -> float:
@@ -166,6 +197,18 @@ class _Trip:
         "prev_psi_a_kwh",
         "charged_j",
         "prev_stand",
+        "tracker",
+        "candidates",
+        "path_offset_m",
+        "diverted",
+        "frozen_d",
+        "s_div",
+        "y_drive_on",
+        "psi_on",
+        "excess_kwh",
+        "rejoin_pending",
+        "path_scale",
+        "pending_paths",
     )
 
     def __init__(
@@ -192,6 +235,13 @@ class _Trip:
         self.rec_d = array("f")
         self.rec_ed = array("f")
         self.rec_ea = array("f")
+        # (issue 12 point 8) the trip's own path tracker (None: no path matching) and the
+        # other candidate routes still fitting the track, as (route, tracker) pairs (the
+        # trip's own first); the odometer distance not on the route (a detour) [m]
+        self.tracker: rp.PathTracker | None = None
+        self.candidates: list[tuple[Route, rp.PathTracker]] = []
+        self.path_scale = 1.0
+        self.pending_paths: dict[str, Any] | None = None
         self.reanchor(anchor, mass, gain)
         if lookup is not None:
             self.psi_tab = lookup.psi_drive_kwh_kg
@@ -240,6 +290,24 @@ class _Trip:
         self.n = 0
         self.bridged_s = 0.0
         self.bridged_j = 0.0
+        # (issue 12 point 8) path state: odometer minus route distance, diverted, the route
+        # distance and path distance of the last on-path point, the drive measurement and
+        # reference integral there, the detours' drive energy beyond the reference's
+        # [m], [m], [m], [kWh], [kWh/kg], [kWh]
+        self.path_offset_m = 0.0
+        self.diverted = False
+        self.frozen_d = 0.0
+        self.s_div = 0.0
+        self.y_drive_on = 0.0
+        self.psi_on = 0.0
+        self.excess_kwh = 0.0
+        self.rejoin_pending = False
+        tracker = self.tracker
+        if tracker is not None:
+            tracker.start(self.d0, self.t0)
+            for _r, tr in self.candidates:
+                if tr is not tracker:
+                    tr.start(self.d0, self.t0)
         for rec in (self.rec_t, self.rec_d, self.rec_ed, self.rec_ea):
             del rec[:]
         # the anchor itself is the trip's first point: zero time, distance and energy
@@ -290,6 +358,27 @@ class _Trip:
             "prev_psi_a_kwh": self.prev_psi_a_kwh,
             "charged_j": self.charged_j,
             "prev_stand": self.prev_stand,
+            "paths": self._paths_state(),
+        }
+
+    def _paths_state(self) -> dict[str, Any] | None:
+        """(issue 12 point 8) The path state, None without path matching."""
+        if self.tracker is None:
+            return None
+        return {
+            "tracker": self.tracker.get_state(),
+            "candidates": [
+                [r.id, tr.get_state(), tr is self.tracker] for r, tr in self.candidates
+            ],
+            "path_offset_m": self.path_offset_m,
+            "diverted": self.diverted,
+            "frozen_d": self.frozen_d,
+            "s_div": self.s_div,
+            "y_drive_on": self.y_drive_on,
+            "psi_on": self.psi_on,
+            "excess_kwh": self.excess_kwh,
+            "rejoin_pending": self.rejoin_pending,
+            "path_scale": self.path_scale,
         }
 
     def set_state(
@@ -340,6 +429,9 @@ class _Trip:
         self.prev_psi_a_kwh = float(state["prev_psi_a_kwh"])
         self.charged_j = float(state["charged_j"])
         self.prev_stand = float(state["prev_stand"])
+        # (issue 12 point 8) the engine rebuilds the trackers from its paths
+        paths = state["paths"]
+        self.pending_paths = None if paths is None else dict(paths)
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -427,6 +519,9 @@ class VehicleEngine:
         self._int_last = len(settings.interval_low_pct) - 1
         self._int_z = settings.interval_filter_z
         self._prior = settings.prior_params()
+        # (issue 12 point 8) reference paths of the routes that have one (path matching on)
+        self._path_on = settings.path_matching
+        self._paths: dict[str, rp.RoutePath] = paths_of(routes) if self._path_on else {}
         #: What the vehicle's last complete trip said (issue 12: the next trip's prior).
         self.recent = prior.UNKNOWN
         self._scheduled = "\0"  # no route_id seen yet
@@ -494,6 +589,12 @@ class VehicleEngine:
             trip = self.trip
         if trip is None:
             return None
+        if trip.tracker is not None:
+            if self._follow_path(trip, cl):
+                return None
+            trip = self.trip
+            if trip is None:
+                return None
         if self.detector.state == ARRIVING:  # END_BEFORE will need this sample
             self._prev = (
                 cl.time_s,
@@ -546,9 +647,18 @@ class VehicleEngine:
         if lk is None:
             return None
         meas = eb * INV_J_PER_KWH
+        # (issue 12 point 8) the distance along the route: the odometer's, less the detours
+        # (frozen at the last on-path point while diverted)
+        tracker = trip.tracker
+        if tracker is None:
+            dr = d
+        elif trip.diverted:
+            dr = trip.frozen_d
+        else:
+            dr = d - trip.path_offset_m
         # --- O(1) profile lookups: one grid index for the RCI integral and the reference
         # aux energy at the reference time of this distance (for the remainder)
-        x = d * trip.inv_step
+        x = dr * trip.inv_step
         if x <= 0.0:
             psi_d = 0.0
             aux_ref_d = 0.0
@@ -595,6 +705,25 @@ class VehicleEngine:
             # reference holds all of the battery energy, and the gain stays 1
             y_aux = psi_a
             y_drive = meas - psi_a
+        # (issue 12 point 8) drive energy off the reference path: while diverted, all of the
+        # drive energy since the last on-path point; on rejoining, what the detour took
+        # beyond the reference between the two on-path points. The mass filter learns from
+        # the rest, and the estimate so far counts it as measured
+        excess = 0.0
+        if tracker is not None:
+            if trip.diverted:
+                excess = trip.excess_kwh + (y_drive - trip.y_drive_on)
+            else:
+                if trip.rejoin_pending:
+                    trip.excess_kwh += (y_drive - trip.y_drive_on) - trip.mass_kg * (
+                        psi_d - trip.psi_on
+                    )
+                    trip.rejoin_pending = False
+                excess = trip.excess_kwh
+                if tracker.last_on_time_s == cl.time_s:
+                    trip.y_drive_on = y_drive
+                    trip.psi_on = psi_d
+        y_drive_f = y_drive - excess
         # --- the two scalar filters (R1 scaled to the actual sample interval, whatever the
         # feed's rate; a gap counts as at most MAX_DT_SCALE nominal intervals)
         scale = cl.dt_s * self._inv_dt
@@ -603,7 +732,11 @@ class VehicleEngine:
         elif scale <= 0.0:
             scale = 1.0
         m = trip.mass_kg
-        if d >= self._mass_after_m and (drivetrain or psi_d > trip.psi_seen):
+        if (
+            dr >= self._mass_after_m
+            and (drivetrain or psi_d > trip.psi_seen)
+            and not trip.diverted
+        ):
             # (our call, issue 8) on battery power alone, learn the mass only where the
             # reference integral (aux included) reaches a new maximum: only motoring
             # stretches inform the mass. Where it is flat or falling (standing, coasting,
@@ -611,7 +744,7 @@ class VehicleEngine:
             # passes near zero. With drive-train data the source's filter runs on every
             # sample (gating it there froze the energy-so-far estimate m psi while
             # regenerating: ``make demo``'s tracking error 0.10 -> 0.48 %).
-            m, trip.mass_p = self._drive_step(m, trip.mass_p, psi_d, y_drive, scale)
+            m, trip.mass_p = self._drive_step(m, trip.mass_p, psi_d, y_drive_f, scale)
             trip.mass_kg = m
             if psi_d > trip.psi_seen:
                 trip.psi_seen = psi_d
@@ -627,7 +760,7 @@ class VehicleEngine:
                 n, trip.gain_p, trip.stand_ref_kwh, trip.stand_e_j * INV_J_PER_KWH, scale
             )
             trip.gain = n
-        est_drive = m * psi_d
+        est_drive = m * psi_d + excess
         est_aux = n * psi_a
         est = est_drive + est_aux
         # --- projections: the source's form and measured-so-far + predicted remainder
@@ -635,7 +768,7 @@ class VehicleEngine:
         source_kwh = m * trip.psi_tot + n * aux_tot
         # the remaining time runs slow or fast as the trip so far did (congestion), trusted
         # more the further the trip has got (our call)
-        progress = d * trip.inv_length
+        progress = dr * trip.inv_length
         pace = el / t_ref_d if t_ref_d > 60.0 else 1.0
         if pace > 2.0:
             pace = 2.0
@@ -837,6 +970,13 @@ class VehicleEngine:
             if not candidates:
                 self.unknown_route_samples += 1
                 candidates = self.routes.routes
+            elif self._path_on and self._paths:
+                # (issue 12 point 8) the scheduled id may be wrong: every route's start is a
+                # candidate, the scheduled ones first (they win when zones are shared)
+                sched = tuple(candidates)
+                candidates = sched + tuple(
+                    r for r in self.routes.routes if all(r is not c for c in sched)
+                )
         self.detector.set_routes(candidates)
 
     def _snapshot(self) -> tuple[float, float, float, float, float]:
@@ -858,6 +998,8 @@ class VehicleEngine:
             if route is None:
                 return True
             self._start_trip(route, self._anchor)
+            if self._paths:
+                self._start_paths(route)
             return False
         if event == RESTART:
             trip = self.trip
@@ -883,6 +1025,160 @@ class VehicleEngine:
             self._end_trip("abandoned", self._snapshot(), include_current=False)
             return True
         return False
+
+    # ------------------------------------------------------------------ paths (issue 12.8)
+    def _tracker(self, path: rp.RoutePath) -> rp.PathTracker:
+        s = self.settings
+        return rp.PathTracker(path, s.path_on_m, s.path_off_m, s.path_off_after_m)
+
+    def _start_paths(self, route: Route) -> None:
+        """At departure: the trip's path tracker, and the other routes whose start zone
+        holds this sample (same box and heading), as candidates until the paths split."""
+        trip = self.trip
+        if trip is None:
+            return
+        path = self._paths.get(route.id)
+        if path is None:
+            self._mark_recognised(trip)
+            return  # no reference path: the trip runs as without path matching
+        own = self._tracker(path)
+        trip.tracker = own
+        cl = self.cleaner
+        heading = cl.heading_deg  # the departing (moving) sample's
+        cands: list[tuple[Route, rp.PathTracker]] = [(route, own)]
+        for r in self.detector.routes:
+            p = self._paths.get(r.id)
+            if r is route or p is None:
+                continue
+            z = r.start
+            if _in_start_box(z, cl.lat_deg, cl.lon_deg) and not (
+                heading_difference_deg(heading, z.heading) >= z.heading_range
+            ):
+                cands.append((r, self._tracker(p)))
+        trip.candidates = cands if len(cands) > 1 else []
+        self._set_path_scale(trip)
+        for _r, tr in cands:
+            tr.start(trip.d0, trip.t0)
+        if trip.candidates:
+            trip.checks &= ~ck.ROUTE_OK
+        self._mark_recognised(trip)
+
+    def _set_path_scale(self, trip: _Trip) -> None:
+        lk = trip.lookup
+        tr = trip.tracker
+        if lk is not None and tr is not None and tr.path.length_m > 0.0:
+            # path metres to profile (odometer) metres; a path far off the profile's length
+            # is not trusted to scale
+            k = lk.length_m / tr.path.length_m
+            trip.path_scale = k if 0.8 < k < 1.25 else 1.0
+
+    def _mark_recognised(self, trip: _Trip) -> None:
+        if trip.route.id != self._scheduled:
+            trip.flags.add("route_recognised")
+        else:
+            trip.flags.discard("route_recognised")
+
+    def _follow_path(self, trip: _Trip, cl: SampleCleaner) -> bool:
+        """Path matching for one sample of a trip (issue 12 point 8); True when the trip
+        was abandoned (diverted and not coming back)."""
+        lat, lon, hd = cl.lat_deg, cl.lon_deg, cl.heading_deg
+        odo, t = cl.distance_m, cl.time_s
+        own = trip.tracker
+        if own is None:
+            return False
+        cands = trip.candidates
+        if cands:
+            for _r, tr in cands:
+                if tr is not own:
+                    tr.update(lat, lon, hd, odo, t)
+        event = own.update(lat, lon, hd, odo, t)
+        if cands:
+            left = [c for c in cands if c[1].state == rp.ON]
+            if not left:
+                # none of them fits: the trip's own route stays, its tracker says diverted
+                left = [c for c in cands if c[1] is own]
+            if left[0][1] is not own:
+                # the trip's route no longer fits, another does: switch to it
+                trip = self._switch_route(trip, left[0][0], left[0][1], left)
+                own = left[0][1]
+                event = rp.NONE
+            else:
+                trip.candidates = left
+            if len(left) == 1:
+                trip.candidates = []
+                trip.checks |= ck.ROUTE_OK
+            elif odo - trip.d0 > self.settings.recognise_within_m:
+                trip.candidates = []
+                trip.flags.add("route_ambiguous")
+        if event == rp.DIVERTED:
+            trip.diverted = True
+            trip.flags.add("diverted")
+            trip.frozen_d = own.last_on_odometer_m - trip.d0 - trip.path_offset_m
+            trip.s_div = own.s_m
+            trip.checks &= ~ck.ON_PATH_OK
+        elif event == rp.REJOINED:
+            route_d = trip.frozen_d + (own.s_m - trip.s_div) * trip.path_scale
+            if route_d < trip.frozen_d:
+                route_d = trip.frozen_d
+            trip.path_offset_m = (odo - trip.d0) - route_d
+            trip.diverted = False
+            trip.rejoin_pending = True
+            trip.checks |= ck.ON_PATH_OK
+        elif trip.diverted:
+            s = self.settings
+            if (
+                odo - own.last_on_odometer_m > s.diversion_max_m
+                or t - own.last_on_time_s > s.diversion_max_s
+            ):
+                # off the path this far or long: not coming back
+                trip.flags.add("left_route")
+                self.detector.cancel()
+                self._end_trip("abandoned", self._snapshot(), include_current=False)
+                return True
+        return False
+
+    def _switch_route(
+        self,
+        trip: _Trip,
+        route: Route,
+        tracker: rp.PathTracker,
+        cands: list[tuple[Route, rp.PathTracker]],
+    ) -> _Trip:
+        """The running trip is on ``route`` after all: the same trip (anchor, recorder,
+        counters) on the other route's profile; its filters start again from the prior."""
+        anchor = (trip.t0, trip.d0, trip.eb0, trip.ed0, 0.0)
+        self._start_trip(route, anchor)
+        new = self.trip
+        if new is None:  # cannot happen: _start_trip always sets a trip
+            return trip
+        self.detector.route = route
+        for name in (
+            "n",
+            "rec_t",
+            "rec_d",
+            "rec_ed",
+            "rec_ea",
+            "next_rec_d",
+            "next_rec_t",
+            "bridged_s",
+            "bridged_j",
+            "stand_e_j",
+            "stand_s",
+            "stand_ref_kwh",
+            "prev_eb_j",
+            "prev_psi_a_kwh",
+            "charged_j",
+            "prev_stand",
+        ):
+            setattr(new, name, getattr(trip, name))
+        new.flags |= trip.flags - {"no_profile"}
+        new.tracker = tracker
+        new.candidates = cands
+        self._set_path_scale(new)
+        if len(cands) > 1:
+            new.checks &= ~ck.ROUTE_OK
+        self._mark_recognised(new)
+        return new
 
     def _reanchor(self, trip: _Trip, snap: tuple[float, float, float, float, float]) -> None:
         self.detector.begin(snap[0], snap[1])
@@ -1106,8 +1402,45 @@ class VehicleEngine:
         self._prev = (p[0], p[1], p[2], p[3], p[4])
         self._drive_theta0 = None if theta0 is None else float(theta0)
         self.recent = prior.RecentState.from_list([float(x) for x in state["recent"]])
+        if trip is not None and trip.pending_paths is not None:
+            self._restore_paths(trip, trip.pending_paths)
+            trip.pending_paths = None
         self.trip = trip
         self.completed = completed
+
+    def _restore_paths(self, trip: _Trip, st: dict[str, Any]) -> None:
+        """(issue 12 point 8) Rebuild a restored trip's trackers from this engine's paths;
+        ValueError when a path the snapshot names is not known (path matching off, or the
+        routes file lost its polyline)."""
+        def path(route_id: str) -> rp.RoutePath:
+            p = self._paths.get(route_id)
+            if p is None:
+                raise ValueError(
+                    f"the snapshot follows route {route_id!r} along its path, but this engine "
+                    "has no path for it (path_matching off or no polyline in the routes file)"
+                )
+            return p
+
+        own_state = st["tracker"]
+        own = rp.PathTracker.from_state(own_state, path(str(own_state["route"])))
+        trip.tracker = own
+        by_id = {r.id: r for r in self.routes.routes}
+        cands: list[tuple[Route, rp.PathTracker]] = []
+        for rid, tstate, is_own in st["candidates"]:
+            if bool(is_own):
+                cands.append((trip.route, own))
+            elif str(rid) in by_id:
+                cands.append((by_id[str(rid)], rp.PathTracker.from_state(tstate, path(str(rid)))))
+        trip.candidates = cands
+        trip.path_offset_m = float(st["path_offset_m"])
+        trip.diverted = bool(st["diverted"])
+        trip.frozen_d = float(st["frozen_d"])
+        trip.s_div = float(st["s_div"])
+        trip.y_drive_on = float(st["y_drive_on"])
+        trip.psi_on = float(st["psi_on"])
+        trip.excess_kwh = float(st["excess_kwh"])
+        trip.rejoin_pending = bool(st["rejoin_pending"])
+        trip.path_scale = float(st["path_scale"])
 
     def snapshot(self) -> bytes:
         """This engine's whole state as bytes (see :mod:`busenergy.engine.snapshot`)."""

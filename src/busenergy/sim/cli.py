@@ -130,9 +130,16 @@ FAULT_PRESETS: dict[str, dict[str, Any]] = {
     "nan_current": {"nan_current_runs": 2, "nan_current_s": 5.0},
     "no_drivetrain": {"drop_drive_columns": True},
     "diversion": {"diverted_trips": 1},
+    "detour": {"detour_trips": 1},
+    "no_route_id": {"blank_route_ids": True},
+    "wrong_route_id": {"wrong_route_ids": True},
 }
 
 OUTPUT_FORMATS = ("csv", "parquet")
+
+#: (issue 12 point 8) Spacing of the ``polyline`` (reference path) written into the routes
+#: file of simulated routes: a 25 m chord of a 20 m radius bend is < 4 m off the road [m].
+POLYLINE_STEP_M = 25.0
 
 
 def parse_route_pairs(names: Sequence[str]) -> list[RoutePair]:
@@ -217,11 +224,16 @@ def routes_for_geometries(
 
     Line 401 gets exactly SYSTEM.md's zones (:data:`SYSTEM_MD_ZONES`); the others their
     computed zones (:func:`busenergy.sim.geo.route_from_geometry`). Every entry carries
-    ``unladen_mass_kg`` [kg] and the optional keys ``bus_type``, ``length_m``, ``n_stops``
-    and ``attribution``.
+    ``unladen_mass_kg`` [kg] and the optional keys ``bus_type``, ``length_m``, ``n_stops``,
+    ``attribution`` and ``polyline`` (the reference path, :data:`POLYLINE_STEP_M`).
     """
     return write_routes_file(
-        geoms, path, unladen_mass_kg, zones=SYSTEM_MD_ZONES, extra={"bus_type": bus_type}
+        geoms,
+        path,
+        unladen_mass_kg,
+        zones=SYSTEM_MD_ZONES,
+        extra={"bus_type": bus_type},
+        polyline_step_m=POLYLINE_STEP_M,
     )
 
 

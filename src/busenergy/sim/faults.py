@@ -43,6 +43,14 @@ class FaultConfig:
         Leave drive_voltage / drive_current out of the output altogether.
     diverted_trips : int
         Trips per bus day that leave the route and never reach the stop zone [1].
+    detour_trips : int
+        (issue 12 point 8) Trips per bus day that leave the route on a detour and come back
+        to it (:func:`busenergy.sim.service.detour_geometry`) [1].
+    blank_route_ids : bool
+        (issue 12 point 8) Leave the ``route_id`` column empty on every row.
+    wrong_route_ids : bool
+        (issue 12 point 8) Every row names another route of the fleet than the one driven
+        (the next in the fleet's order); ignored with ``blank_route_ids``.
     """
 
     hz20_stretches: int = 0
@@ -54,15 +62,27 @@ class FaultConfig:
     nan_current_s: float = 5.0
     drop_drive_columns: bool = False
     diverted_trips: int = 0
+    detour_trips: int = 0
+    blank_route_ids: bool = False
+    wrong_route_ids: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("hz20_stretches", "time_gaps", "nan_current_runs", "diverted_trips"):
+        for name in (
+            "hz20_stretches",
+            "time_gaps",
+            "nan_current_runs",
+            "diverted_trips",
+            "detour_trips",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 1000):
                 raise SimulationError(f"FaultConfig: {name} must be an int in 0..1000, got {v!r}")
         for name in ("hz20_duration_s", "time_gap_s", "nan_current_s"):
             if not (0 < getattr(self, name) <= 3600):
                 raise SimulationError(f"FaultConfig: {name} must be in (0, 3600] s")
+        for name in ("blank_route_ids", "wrong_route_ids", "drop_drive_columns"):
+            if not isinstance(getattr(self, name), bool):
+                raise SimulationError(f"FaultConfig: {name} must be true or false")
         if not (0.0 <= self.duplicate_fraction <= 0.5):
             raise SimulationError("FaultConfig: duplicate_fraction must be in [0, 0.5]")
 

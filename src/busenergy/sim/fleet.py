@@ -75,6 +75,7 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "mean_ambient_c",
     "driver_aggressiveness",
     "diverted",
+    "detour_m",
 )
 #: Decimals per column when writing CSV (the frame keeps full precision).
 CSV_DECIMALS = COLUMN_CSV_DECIMALS
@@ -334,6 +335,19 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
         else frozenset()
     )
     driver = draw_driver(r_plan)
+    # (issue 12 point 8) detours drawn after everything else, so that a day with detours
+    # is the same day as without them up to the first detour
+    n_det = min(cfg.faults.detour_trips, max(0, len(trips) - 1 - n_div))
+    detours: tuple[tuple[int, float], ...] = ()
+    if n_det:
+        pick = r_plan.choice(
+            np.array([k for k in range(1, len(trips)) if k not in diverted]),
+            size=n_det,
+            replace=False,
+        )
+        detours = tuple(
+            sorted((int(k), float(r_plan.uniform(0.3, 0.55))) for k in pick)
+        )
     start_s = cfg.first_departure_h * 3600.0 + bus_index * cfg.headway_s
     plan = DayPlan(
         trips=trips,
@@ -342,6 +356,7 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
         start_s=start_s,
         diverted=diverted,
         charger=cfg.charger_at_terminals,
+        detours=detours,
     )
     tl = build_day(bus, plan, driver, r_day, cfg.dt_s)
     t = np.asarray(
@@ -384,6 +399,7 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
                 "mean_ambient_c": float(ambient[a:b].mean()),
                 "driver_aggressiveness": driver.aggressiveness,
                 "diverted": tr.diverted,
+                "detour_m": tr.detour_m,
             }
         )
     # sensors
@@ -401,6 +417,14 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
     route_codes_global = np.array(
         [cfg_route_index(cfg, rid) for rid in tl.route_ids] + [-1], dtype=np.int16
     )[tl.route_code]
+    if cfg.faults.blank_route_ids:
+        # (issue 12 point 8) no route id at all: the engine must recognise the route
+        route_codes_global = np.full_like(route_codes_global, -1)
+    elif cfg.faults.wrong_route_ids and len(cfg.routes) > 1:
+        # (issue 12 point 8) every trip names another of the fleet's routes
+        route_codes_global = np.where(
+            route_codes_global >= 0, (route_codes_global + 1) % len(cfg.routes), -1
+        ).astype(np.int16)
     cols: dict[str, npt.NDArray[Any]] = {
         "time": jitter_times(t, cfg.sensors, r_sens),
         "vehicle_id": np.full(tl.n, bus_index, np.int32),

@@ -20,7 +20,7 @@ from busenergy.errors import SimulationError
 from busenergy.sim.driver import DriverProfile, Motion, plan_motion, sample_motion
 from busenergy.sim.people import dwell_time_s, mass_kg, stop_flows
 from busenergy.sim.route_geometry import RouteGeometry, Stop
-from busenergy.sim.synthetic import local_xy_m, offset_latlon, path_geometry
+from busenergy.sim.synthetic import _bearing_deg, _grade, local_xy_m, offset_latlon, path_geometry
 from busenergy.sim.traffic import queue_halts, signal_halts, speed_factor
 from busenergy.sim.vehicles import BusType
 
@@ -42,6 +42,8 @@ class TripRecord:
     end_index : Sample of the arrival standstill at the last stop (exclusive end of the
         trip's samples) [1].
     diverted : True when the trip left the route and never reached the stop zone.
+    detour_m : (issue 12 point 8) Route distance where the trip left the route on a detour
+        and came back to it ( :func:`detour_geometry`); NaN for no detour [m].
     """
 
     trip_index: int
@@ -49,6 +51,7 @@ class TripRecord:
     start_index: int
     end_index: int
     diverted: bool
+    detour_m: float = float("nan")
 
 
 @dataclass
@@ -254,6 +257,66 @@ def diverted_geometry(
     )
 
 
+def detour_geometry(
+    geometry: RouteGeometry,
+    at_m: float,
+    span_m: float = 500.0,
+    offset_m: float = 250.0,
+    ramp_m: float = 150.0,
+) -> RouteGeometry:
+    """(issue 12 point 8) The route with a detour that comes back: from ``at_m`` the path
+    moves ``offset_m`` to the right over ``ramp_m``, runs parallel to the route for
+    ``span_m`` and returns over ``ramp_m``, then follows the route to its end (roadworks).
+
+    The stops the detour passes by are skipped; the road's height and speed limits are
+    the route's at the same route distance; the geometry is longer than the route by what
+    the detour adds. Raises SimulationError when the detour does not fit in the route.
+    """
+    if not (0.0 < at_m and at_m + span_m + 2 * ramp_m < geometry.length_m):
+        raise SimulationError(
+            f"route {geometry.route_id!r}: a detour at {at_m:.0f} m of {span_m + 2 * ramp_m:.0f}"
+            f" m does not fit in its {geometry.length_m:.0f} m"
+        )
+    base = np.append(np.arange(0.0, geometry.length_m, 5.0), geometry.length_m)
+    lat = np.interp(base, geometry.distance_m, geometry.lat_deg)
+    lon = np.interp(base, geometry.distance_m, geometry.lon_deg)
+    head = np.deg2rad(_circ_interp(base, geometry.distance_m, geometry.heading_deg))
+    end_m = at_m + span_m + 2 * ramp_m
+    up = np.clip((base - at_m) / ramp_m, 0.0, 1.0)
+    down = np.clip((end_m - base) / ramp_m, 0.0, 1.0)
+    share = np.minimum(up, down)
+    off = offset_m * 0.5 * (1.0 - np.cos(np.pi * share))
+    la, lo = offset_latlon(lat, lon, off * np.cos(head), -off * np.sin(head))
+    x, y = local_xy_m(la, lo, float(la[0]), float(lo[0]))
+    d = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    elev = np.interp(base, geometry.distance_m, geometry.elevation_m)
+    lim = np.interp(base, geometry.distance_m, geometry.speed_limit_m_s)
+
+    def moved(route_m: float) -> float:
+        return float(np.interp(route_m, base, d))
+
+    stops = tuple(
+        Stop(moved(st.distance_m), st.name, st.lat_deg, st.lon_deg, st.request)
+        for st in geometry.stops
+        if not (at_m <= st.distance_m <= end_m)
+    )
+    sig = geometry.signals_m[(geometry.signals_m < at_m) | (geometry.signals_m > end_m)]
+    return RouteGeometry(
+        route_id=geometry.route_id,
+        name=geometry.name,
+        distance_m=d,
+        lat_deg=la,
+        lon_deg=lo,
+        elevation_m=elev,
+        grade=_grade(d, elev),
+        heading_deg=_bearing_deg(x, y),
+        speed_limit_m_s=lim,
+        stops=stops,
+        signals_m=np.interp(sig, base, d),
+        attribution=geometry.attribution,
+    )
+
+
 @dataclass(frozen=True)
 class DayPlan:
     """What a bus does on a day.
@@ -265,6 +328,8 @@ class DayPlan:
     start_s : Seconds after local midnight when the log starts at the depot [s].
     diverted : Indices of the trips that divert.
     charger : True when the terminals have chargers.
+    detours : (issue 12 point 8) (trip index, share of the route's length where it leaves
+        the route) of the trips that take a detour and come back.
     """
 
     trips: tuple[RouteGeometry, ...]
@@ -274,6 +339,7 @@ class DayPlan:
     diverted: frozenset[int] = frozenset()
     charger: bool = False
     layover_s: tuple[float, float] = (360.0, 720.0)
+    detours: tuple[tuple[int, float], ...] = ()
 
 
 def _far(a_lat: float, a_lon: float, b_lat: float, b_lon: float) -> bool:
@@ -412,6 +478,7 @@ def build_day(
         )
         b.drive(g, m, None, 0.0)
 
+    detour_at = dict(plan.detours)
     for k, trip in enumerate(plan.trips):
         if _far(prev_lat, prev_lon, float(trip.lat_deg[0]), float(trip.lon_deg[0])):
             deadhead(trip, "deadhead")
@@ -433,13 +500,17 @@ def build_day(
         b.stand(trip, 0.0, lay, trip.route_id, pax, doors, charge)
         diverted = k in plan.diverted
         geom = trip
+        detour_m = float("nan")
         if diverted:
             geom = diverted_geometry(trip, float(rng.uniform(0.35, 0.6)) * trip.length_m)
+        elif k in detour_at:
+            detour_m = detour_at[k] * trip.length_m
+            geom = detour_geometry(trip, detour_m)
         i0 = b.n
         _n, onboard = _trip_piece(
             b, bus, geom, trip.route_id, clock_h(), driver, rng, board0, [], diverted
         )
-        b.trips.append(TripRecord(k, trip.route_id, i0, b.n, diverted))
+        b.trips.append(TripRecord(k, trip.route_id, i0, b.n, diverted, detour_m))
         # arrival: alighting at the last stop, still scheduled on this route
         alight_s = 6.0 + 1.2 * onboard + float(rng.uniform(2.0, 8.0))
         n_al = max(1, int(round(alight_s / dt_s)))

@@ -87,6 +87,8 @@ CHECK_TEXT: dict[str, tuple[str, str, str]] = {
         "profile missing, unhealthy or a newer one passed over",
     ),
     "output_ok": ("Output", "prediction produced, values finite", "no finite prediction"),
+    "on_path_ok": ("On route", "on the route's path (or none to compare)", "diversion: off the path"),
+    "route_ok": ("Route", "route certain", "route not yet told apart from another"),
 }
 
 #: Most points a profile array is binned to for the page [1].

@@ -77,7 +77,11 @@ HONOURED_SETTINGS = frozenset(
         "battery_only_half_share aux_half_share mass_ramp_from_share mass_ramp_to_share "
         "aux_ramp_from_share aux_ramp_to_share interval_low_pct interval_high_pct "
         "interval_filter_z prior_recent_share prior_mass_tau_s prior_aux_tau_s "
-        "battery_only_split"
+        "battery_only_split "
+        # (issue 12 point 8) inert while path_matching is off; path_matching on is refused
+        # by :func:`unsupported` (the kernel has no path matching)
+        "path_matching path_on_m path_off_m path_off_after_m diversion_max_m diversion_max_s "
+        "recognise_within_m"
     ).split()
 )
 
@@ -89,6 +93,8 @@ def unsupported(settings: EngineSettings) -> str | None:
     not listed there, or an estimator without a compiled stepper, is the reason given.
     """
     unknown = sorted(f for f in settings.__dataclass_fields__ if f not in HONOURED_SETTINGS)
+    if settings.path_matching:
+        unknown.append("path_matching")
     if unknown:
         return f"engine setting(s) {', '.join(unknown)} not reproduced by the kernel"
     spec = get_estimator(settings.estimator)
@@ -513,7 +519,13 @@ class BatchFleet:
         veh.profile_kind = kind
         veh.tables = tables
         st[kn.S_TRIPNO] = self._trip_number(veh)
-        st[kn.S_CHECKS] = ck.ESTIMATION_ACTIVE | (ck.PROFILE_OK if profile_ok else 0)
+        # (issue 12 point 8) the kernel has no path matching: on the path, route certain
+        st[kn.S_CHECKS] = (
+            ck.ESTIMATION_ACTIVE
+            | ck.ON_PATH_OK
+            | ck.ROUTE_OK
+            | (ck.PROFILE_OK if profile_ok else 0)
+        )
         flags = 0 if self.has_drivetrain else kn.FL_BATTERY_ONLY
         fs[kn.F_NORM] = normative
         s = self.settings

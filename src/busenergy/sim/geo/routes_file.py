@@ -10,6 +10,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from busenergy.routes.config import Route, Zone, write_routes
 from busenergy.sim.geo.polyline import heading_at_deg
 from busenergy.sim.route_geometry import RouteGeometry
@@ -25,6 +27,7 @@ def route_from_geometry(
     *,
     start: Zone | None = None,
     stop: Zone | None = None,
+    polyline_step_m: float | None = None,
 ) -> Route:
     """The routes-file entry of a geometry.
 
@@ -43,6 +46,10 @@ def route_from_geometry(
         ``attribution`` are always added from the geometry unless given here.
     start, stop : Zone, optional
         Zones to use instead of the computed ones (e.g. SYSTEM.md's zones for line 401).
+    polyline_step_m : float, optional
+        (issue 12 point 8) Add the route's reference path as the optional ``polyline`` key,
+        ``[lat, lon]`` pairs about this far apart (the last point always kept), for the
+        engine's path matching (:mod:`busenergy.routes.paths`) [m].
     """
 
     def zone_at(i: int) -> Zone:
@@ -62,6 +69,8 @@ def route_from_geometry(
     }
     if geom.attribution:
         keys["attribution"] = geom.attribution
+    if polyline_step_m is not None:
+        keys["polyline"] = polyline_points(geom, polyline_step_m)
     keys.update(extra or {})
     return Route(
         id=geom.route_id,
@@ -73,12 +82,25 @@ def route_from_geometry(
     )
 
 
+def polyline_points(geom: RouteGeometry, step_m: float) -> list[list[float]]:
+    """The geometry's line as ``[lat, lon]`` pairs about ``step_m`` apart, rounded to 1e-6
+    degrees (0.1 m), first and last point kept [deg]."""
+    if not step_m > 0:
+        raise ValueError(f"polyline step must be > 0 m, got {step_m}")
+    d = np.asarray(geom.distance_m)
+    s = np.append(np.arange(0.0, float(d[-1]), step_m), float(d[-1]))
+    lat = np.interp(s, d, geom.lat_deg)
+    lon = np.interp(s, d, geom.lon_deg)
+    return [[round(float(a), 6), round(float(b), 6)] for a, b in zip(lat, lon, strict=True)]
+
+
 def write_routes_file(
     geoms: Iterable[RouteGeometry],
     path: str | Path,
     unladen_mass_kg: float,
     zones: Mapping[str, tuple[Zone, Zone]] | None = None,
     extra: Mapping[str, Any] | None = None,
+    polyline_step_m: float | None = None,
 ) -> list[Route]:
     """Write a routes file for the geometries; returns the routes written.
 
@@ -94,11 +116,22 @@ def write_routes_file(
         Zones that replace the computed ones for those routes.
     extra : mapping, optional
         Keys added to every entry.
+    polyline_step_m : float, optional
+        Add each route's ``polyline`` (:func:`route_from_geometry`) [m].
     """
     zones = zones or {}
     routes = []
     for g in geoms:
         start, stop = zones.get(g.route_id, (None, None))
-        routes.append(route_from_geometry(g, unladen_mass_kg, extra=extra, start=start, stop=stop))
+        routes.append(
+            route_from_geometry(
+                g,
+                unladen_mass_kg,
+                extra=extra,
+                start=start,
+                stop=stop,
+                polyline_step_m=polyline_step_m,
+            )
+        )
     write_routes(routes, path)
     return routes
