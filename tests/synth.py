@@ -142,3 +142,69 @@ def make_day(
     frame = pd.concat(frames, ignore_index=True)
     frame.attrs["truth"] = truth
     return frame
+
+
+# ---------------------------------------------------------------- paths (issue 12 point 8)
+def _west_line(length_m: float, step_m: float = 50.0) -> list[list[float]]:
+    x = np.append(np.arange(0.0, length_m, step_m), length_m)
+    return [[LAT0, LON0 - float(v) / M_PER_DEG_LON] for v in x]
+
+
+def path_route_set(
+    length_m: float = 3000.0,
+    unladen_mass_kg: float = 19000.0,
+    branch_at_m: float | None = None,
+    branch_first: bool = True,
+) -> RouteSet:
+    """:func:`route_set` with each route's ``polyline`` (the straight line it drives).
+
+    With ``branch_at_m``, a decoy route ``T-X`` shares T-A's start zone and its path up to
+    ``branch_at_m``, then turns north for 1500 m to its own stop zone; listed before T-A
+    when ``branch_first``.
+    """
+    base = route_set(length_m, unladen_mass_kg)
+    a, b = base.routes
+    line = _west_line(length_m)
+    a = Route(a.id, a.name, a.unladen_mass_kg, a.start, a.stop, {"polyline": line})
+    b = Route(b.id, b.name, b.unladen_mass_kg, b.start, b.stop, {"polyline": line[::-1]})
+    routes = [a, b]
+    if branch_at_m is not None:
+        shared = _west_line(branch_at_m)
+        lon_b = shared[-1][1]
+        north = [
+            [LAT0 + float(y) / M_PER_DEG_LAT, lon_b] for y in np.arange(50.0, 1501.0, 50.0)
+        ]
+        x = Route(
+            "T-X",
+            "decoy branch",
+            unladen_mass_kg,
+            a.start,
+            Zone(north[-1][0], lon_b, 0.0),
+            {"polyline": shared + north},
+        )
+        routes = [x, a, b] if branch_first else [a, b, x]
+    return RouteSet(tuple(routes))
+
+
+def add_detour(
+    frame: pd.DataFrame,
+    trip_index: int,
+    from_m: float,
+    to_m: float,
+    offset_m: float = 250.0,
+    ramp_m: float = 80.0,
+    rejoin: bool = True,
+) -> pd.DataFrame:
+    """The frame with trip ``trip_index`` (a T-A trip) moved ``offset_m`` north between
+    route distances ``from_m`` and ``to_m`` (ramps of ``ramp_m``): a detour on a road
+    parallel to the route, same length; ``rejoin=False`` stays off to the trip's end."""
+    truth = frame.attrs["truth"][trip_index]
+    out = frame.copy()
+    inside = (out["time"] >= truth["start_time"]) & (out["time"] <= truth["end_time"])
+    x = (LON0 - out.loc[inside, "lon"]) * M_PER_DEG_LON
+    up = np.clip((x - from_m) / ramp_m, 0.0, 1.0)
+    down = np.clip((to_m - x) / ramp_m, 0.0, 1.0) if rejoin else np.ones(len(x))
+    share = np.minimum(up, down)
+    out.loc[inside, "lat"] = out.loc[inside, "lat"] + offset_m * share / M_PER_DEG_LAT
+    out.attrs["truth"] = frame.attrs["truth"]
+    return out

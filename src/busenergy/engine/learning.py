@@ -17,9 +17,6 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from busenergy.engine.split import CHARGING
-
-#: Flag of a trip that left its route's reference path (issue 12 point 8).
-DIVERTED = "diverted"
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
@@ -27,6 +24,9 @@ from busenergy.records import ProfileStore, TripSummary, choose_profile
 
 if TYPE_CHECKING:
     from busenergy.engine.settings import EngineSettings
+
+#: Flag of a trip that left its route's reference path (issue 12 point 8).
+DIVERTED = "diverted"
 
 #: Flag of a finished trip the store already held (same vehicle and departure time): it
 #: was neither stored nor learned from again.

@@ -30,8 +30,8 @@ from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.estimators import get_estimator
 from busenergy.profiles import ProfileLookup, TripRecord
 from busenergy.records import Prediction, Sample, TripSummary
-from busenergy.routes.config import Route, RouteSet, heading_difference_deg
 from busenergy.routes import paths as rp
+from busenergy.routes.config import Route, RouteSet, Zone, heading_difference_deg
 from busenergy.routes.detector import (
     ABANDON,
     ANCHOR,
@@ -125,7 +125,7 @@ def reliability_error_pct(
     return (a + bridged_kwh) / d * 100.0
 
 
-def _in_start_box(zone: Any, lat_deg: float, lon_deg: float) -> bool:
+def _in_start_box(zone: Zone, lat_deg: float, lon_deg: float) -> bool:
     return abs(lat_deg - zone.lat) < zone.lat_range and abs(lon_deg - zone.lon) < zone.lon_range
 
 
@@ -647,13 +647,18 @@ class VehicleEngine:
         if lk is None:
             return None
         meas = eb * INV_J_PER_KWH
-        # (issue 12 point 8) the distance along the route: the odometer's, less the detours
-        # (frozen at the last on-path point while diverted)
+        # (issue 12 point 8) the distance along the route: the odometer's, less the detours.
+        # While diverted, where the bus is on its route is unknown: the ``progress`` column
+        # stays at the last on-path point, and the projection reckons that the detour so
+        # far stands in for as much of the route (a parallel road; corrected on rejoining)
         tracker = trip.tracker
         if tracker is None:
             dr = d
         elif trip.diverted:
-            dr = trip.frozen_d
+            dr = trip.frozen_d + (cl.distance_m - tracker.last_on_odometer_m)
+            length = 1.0 / trip.inv_length
+            if dr > length:
+                dr = length
         else:
             dr = d - trip.path_offset_m
         # --- O(1) profile lookups: one grid index for the RCI integral and the reference
@@ -712,7 +717,11 @@ class VehicleEngine:
         excess = 0.0
         if tracker is not None:
             if trip.diverted:
-                excess = trip.excess_kwh + (y_drive - trip.y_drive_on)
+                excess = (
+                    trip.excess_kwh
+                    + (y_drive - trip.y_drive_on)
+                    - trip.mass_kg * (psi_d - trip.psi_on)
+                )
             else:
                 if trip.rejoin_pending:
                     trip.excess_kwh += (y_drive - trip.y_drive_on) - trip.mass_kg * (
@@ -923,7 +932,7 @@ class VehicleEngine:
             trip.route.id,
             trip.trip_id,
             d,
-            progress,
+            trip.frozen_d * trip.inv_length if trip.diverted else progress,
             normative,
             projected,
             meas,

@@ -72,9 +72,7 @@ class RoutePath:
 
     def __init__(self, route_id: str, lat_deg: Sequence[float], lon_deg: Sequence[float]) -> None:
         if len(lat_deg) != len(lon_deg) or len(lat_deg) < 2:
-            raise RoutesError(
-                f"route {route_id!r}: a polyline needs at least 2 [lat, lon] points"
-            )
+            raise RoutesError(f"route {route_id!r}: a polyline needs at least 2 [lat, lon] points")
         if not all(math.isfinite(v) for v in (*lat_deg, *lon_deg)):
             raise RoutesError(f"route {route_id!r}: the polyline has NaN or infinite positions")
         self.route_id = route_id

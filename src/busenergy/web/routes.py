@@ -87,7 +87,11 @@ CHECK_TEXT: dict[str, tuple[str, str, str]] = {
         "profile missing, unhealthy or a newer one passed over",
     ),
     "output_ok": ("Output", "prediction produced, values finite", "no finite prediction"),
-    "on_path_ok": ("On route", "on the route's path (or none to compare)", "diversion: off the path"),
+    "on_path_ok": (
+        "On route",
+        "on the route's path (or none to compare)",
+        "diversion: off the path",
+    ),
     "route_ok": ("Route", "route certain", "route not yet told apart from another"),
 }
 
