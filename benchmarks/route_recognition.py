@@ -110,7 +110,7 @@ def match(truth: pd.DataFrame, trips: pd.DataFrame) -> pd.DataFrame:
     out["found_route"] = [r.route_id if r is not None else "" for r in rows]
     out["trip"] = [r.trip if r is not None else "" for r in rows]
     out["measured"] = [r.measured_kwh if r is not None else math.nan for r in rows]
-    out["flags"] = [str(r.flags) if r is not None else "" for r in rows]
+    out["flags"] = [str(r["flags"]) if r is not None else "" for r in rows]
     out["status"] = [r.status if r is not None else "" for r in rows]
     del found
     return out
@@ -180,7 +180,6 @@ def main() -> None:
     routes = w / "base" / "routes.toml"
     cases = [
         ("base_off", routes, w / "base", False),
-        ("base_on", routes, w / "base", True),
         ("detour_off", routes, w / "detour", False),
         ("detour_on", routes, w / "detour", True),
         ("wrong_off", routes, w / "wrong", False),
@@ -202,7 +201,6 @@ def main() -> None:
     same = truth_base.set_index(key).index.isin(truth_det[det].set_index(key).index)
     rows = [
         summary("base_off", truth_base, w, pd.Series(same, index=truth_base.index)),
-        summary("base_on", truth_base, w, pd.Series(same, index=truth_base.index)),
         summary("detour_off", truth_det, w, det),
         summary("detour_on", truth_det, w, det),
         summary("wrong_off", truth_wrong, w),

@@ -188,3 +188,32 @@ def test_the_batch_kernel_sets_the_new_check_bits(day, store):
         engine="batch",
     )
     assert ((out.predictions["checks"] & (ON_PATH_OK | ROUTE_OK)) == ON_PATH_OK | ROUTE_OK).all()
+
+
+def test_the_detours_extra_energy_is_kept_out_of_the_mass(day, store):
+    # the detour takes 30 % more drive power than the route would (a hill, congestion):
+    # that energy is the detour's, so the mass filter must not learn it, and the estimate
+    # so far must still count it (issue 12 point 8: excess drive energy)
+    routes = path_route_set()
+    frame = add_detour(day, 2, 1000.0, 1800.0)
+    off = frame["lat"] - day["lat"] > 1e-5
+    extra = 0.3 * frame.loc[off, "drive_current"].clip(lower=0.0)
+    frame.loc[off, "drive_current"] += extra
+    frame.loc[off, "battery_current"] += extra * frame.loc[off, "drive_voltage"] / frame.loc[
+        off, "battery_voltage"
+    ]
+    res = run(frame, routes, store)
+    ref = run(day, routes, store)
+    p = res.predictions[res.predictions["trip"] == res.trips["trip"].iloc[2]]
+    q = ref.predictions[ref.predictions["trip"] == ref.trips["trip"].iloc[2]]
+    late, late_q = p[p["distance"] > 2200.0], q[q["distance"] > 2200.0]
+    assert (late["estimated_kwh"] - late["measured_kwh"]).abs().max() < 0.02 * late[
+        "measured_kwh"
+    ].max()
+    # the mass at the end: the same trip without the detour learned on the stretch the
+    # detour skipped, so they differ somewhat; without path matching the filter takes the
+    # detour's extra energy for mass and ends at least twice as far off
+    m_ref = late_q["mass_kg"].iloc[-1]
+    old = run(frame, routes, store, EngineSettings(learning=False))
+    o = old.predictions[old.predictions["trip"] == old.trips["trip"].iloc[2]]
+    assert abs(late["mass_kg"].iloc[-1] - m_ref) < 0.5 * abs(o["mass_kg"].iloc[-1] - m_ref)

@@ -41,7 +41,7 @@ from busenergy.routes.detector import TripDetector
 from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.cleaning import SampleCleaner
 from busenergy.telemetry.readers import table_from_frame
-from tests.synth import make_day, route_set
+from tests.synth import add_detour, make_day, path_route_set, route_set
 
 VEHICLE = "snap-bus"
 
@@ -108,21 +108,35 @@ def case(
     estimator: str = "kalman",
     prior_share: float = 0.0,
     split: bool = False,
+    paths: bool = False,
 ) -> Case:
-    """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
+    """One vehicle's day (5 trips A/B/A/B/A) and run A over it.
+
+    With ``paths`` (issue 12 point 8): path matching on, no route ids, a decoy route
+    sharing T-A's first 1000 m listed first, and a detour on the second T-A trip (1500 to
+    2200 m, after the decoy has turned off: a detour where it turns off would be taken for
+    it).
+    """
     day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
     routes = route_set()
+    if paths:
+        routes = path_route_set(branch_at_m=1000.0)
+        day = add_detour(day, 2, 1500.0, 2200.0).assign(route_id="")
     base = MemoryStore()
     s = EngineSettings(
         learning=learning,
         estimator=estimator,
         prior_recent_share=prior_share,
         battery_only_split=split,
+        path_matching=paths,
     )
     if profiles == "base":
         for rid in ("T-A", "T-B"):
             # (with the split: profiles from a drive-train feed, the bus on battery alone)
-            build_profile(table_from_frame(day), routes, rid, base)
+            # (paths: built without the decoy, whose shared start zone would take T-A's
+            # trips in the geofence-only profile build)
+            build = path_route_set() if paths else routes
+            build_profile(table_from_frame(day), build, rid, base)
     frame = day
     if faults:
         rng = np.random.default_rng(11)
@@ -141,8 +155,9 @@ def case(
     store = copy.deepcopy(base)
     prof, learner = engine_on(store, c)
     eng = VehicleEngine(VEHICLE, routes, prof, learner, s, drivetrain)
-    events: dict[str, list[int]] = {"departure": [], "arrival": [], "gap": []}
+    events: dict[str, list[int]] = {"departure": [], "arrival": [], "gap": [], "path": []}
     running = False
+    path_state = (False, False)
     for i, sample in enumerate(samples):
         c.predictions.extend(feed(eng, [sample]))
         if (eng.trip is not None) != running:
@@ -150,6 +165,12 @@ def case(
             events["departure" if running else "arrival"].append(i)
         if eng.cleaner.gap_s > 0.0:
             events["gap"].append(i)
+        # (issue 12 point 8) diverted / rejoined, candidate routes told apart
+        trip = eng.trip
+        now = (False, False) if trip is None else (trip.diverted, bool(trip.candidates))
+        if now != path_state and trip is not None:
+            events["path"].append(i)
+        path_state = now
     eng.finish()
     c.events = events
     c.store = store_bits(store)
@@ -170,6 +191,8 @@ CASES = [
     (10, True, True, True, "base", "kalman", 0.9),
     (10, False, False, True, "base", "kalman", 0.0, True),  # battery alone, standstill split
     (1, False, True, True, "base", "kalman", 0.0, True),  # the split at 1 Hz with faults
+    # issue 12 point 8: path matching (route told apart from a decoy, a detour and back)
+    (10, True, True, True, "base", "kalman", 0.0, False, True),
 ]
 
 
@@ -263,6 +286,19 @@ def test_cases_cover_what_they_claim():
         False,
     )
     assert all("battery_only" in s.flags for s in battery.completed)
+    # issue 12 point 8: the path case holds a decoy told apart, a detour flagged and
+    # rejoined, and a snapshot of a trip in either state
+    p = case(*CASES[-1])
+    final = restore_engine(p.final, p.routes, RouteProfiles(MemoryStore()), None, p.settings)
+    assert [t.route_id for t in final.completed] == ["T-A", "T-B", "T-A", "T-B", "T-A"]
+    assert ["diverted" in t.flags for t in final.completed] == [False, False, True, False, False]
+    assert len(p.events["path"]) >= 4  # candidates x 3 T-A trips, diverted, rejoined
+
+
+def test_cut_exactly_at_each_path_event():
+    c = case(*CASES[-1])
+    for i in c.events["path"]:
+        run_with_cuts(c, [i, i + 1], embed=False, compress=False)
 
 
 # ---------------------------------------------------------------------- mid-trip helpers

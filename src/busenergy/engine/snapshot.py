@@ -69,8 +69,10 @@ from busenergy.routes.config import Route, RouteSet
 MAGIC = b"BESN"
 #: Version of the format this module writes and reads (3: the engine's recent state and the
 #: running trip's prior aux gain ``gain0``, issue 12; the running trip's battery-only
-#: standstill split ``stand_e_j`` ... ``prev_psi_a_kwh`` and charging state, issue 8).
-FORMAT_VERSION = 3
+#: standstill split ``stand_e_j`` ... ``prev_psi_a_kwh`` and charging state, issue 8; 4: the
+#: running trip's path matching state ``paths``, its trackers and candidate routes, issue 12
+#: point 8).
+FORMAT_VERSION = 4
 #: Flag bit: the body is zlib-compressed.
 FLAG_ZLIB = 1
 _PREFIX = struct.Struct("<4sHHII")

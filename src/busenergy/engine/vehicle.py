@@ -209,6 +209,8 @@ class _Trip:
         "rejoin_pending",
         "path_scale",
         "pending_paths",
+        "mass_on",
+        "mass_p_on",
     )
 
     def __init__(
@@ -302,6 +304,8 @@ class _Trip:
         self.psi_on = 0.0
         self.excess_kwh = 0.0
         self.rejoin_pending = False
+        self.mass_on = self.mass_kg
+        self.mass_p_on = self.mass_p
         tracker = self.tracker
         if tracker is not None:
             tracker.start(self.d0, self.t0)
@@ -379,6 +383,8 @@ class _Trip:
             "excess_kwh": self.excess_kwh,
             "rejoin_pending": self.rejoin_pending,
             "path_scale": self.path_scale,
+            "mass_on": self.mass_on,
+            "mass_p_on": self.mass_p_on,
         }
 
     def set_state(
@@ -732,6 +738,10 @@ class VehicleEngine:
                 if tracker.last_on_time_s == cl.time_s:
                     trip.y_drive_on = y_drive
                     trip.psi_on = psi_d
+                    # the mass filter as it was here: a diversion found later (path_off_after_m
+                    # on) takes back what it learned off the path meanwhile
+                    trip.mass_on = trip.mass_kg
+                    trip.mass_p_on = trip.mass_p
         y_drive_f = y_drive - excess
         # --- the two scalar filters (R1 scaled to the actual sample interval, whatever the
         # feed's rate; a gap counts as at most MAX_DT_SCALE nominal intervals)
@@ -1120,6 +1130,8 @@ class VehicleEngine:
                 trip.candidates = []
                 trip.flags.add("route_ambiguous")
         if event == rp.DIVERTED:
+            trip.mass_kg = trip.mass_on
+            trip.mass_p = trip.mass_p_on
             trip.diverted = True
             trip.flags.add("diverted")
             trip.frozen_d = own.last_on_odometer_m - trip.d0 - trip.path_offset_m
@@ -1450,6 +1462,8 @@ class VehicleEngine:
         trip.excess_kwh = float(st["excess_kwh"])
         trip.rejoin_pending = bool(st["rejoin_pending"])
         trip.path_scale = float(st["path_scale"])
+        trip.mass_on = float(st["mass_on"])
+        trip.mass_p_on = float(st["mass_p_on"])
 
     def snapshot(self) -> bytes:
         """This engine's whole state as bytes (see :mod:`busenergy.engine.snapshot`)."""
