@@ -26,6 +26,9 @@ from busenergy.records import ProfileStore, TripSummary, choose_profile
 if TYPE_CHECKING:
     from busenergy.engine.settings import EngineSettings
 
+#: Flag of a trip that left its route's reference path (issue 12 point 8).
+DIVERTED = "diverted"
+
 #: Flag of a finished trip the store already held (same vehicle and departure time): it
 #: was neither stored nor learned from again.
 ALREADY_STORED = "already_stored"
@@ -214,6 +217,10 @@ class Learner:
         if CHARGING in flags:
             # (issue 8) a charger fed the battery during the trip: its measured energy is
             # not the trip's, nothing to learn from
+            tp = None
+        if DIVERTED in flags:
+            # (issue 12 point 8) the trip left its route's path: its distances are not the
+            # route's, nothing to learn from
             tp = None
         if not math.isfinite(summary.measured_kwh) or summary.measured_kwh == 0.0:
             if tp is not None:

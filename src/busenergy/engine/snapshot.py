@@ -72,7 +72,8 @@ MAGIC = b"BESN"
 #: standstill split ``stand_e_j`` ... ``prev_psi_a_kwh`` and charging state, issue 8; 4: the
 #: running trip's reference mass ``mass_ref_kg``, issue 12 point 1; the engine's last
 #: ambient temperature and the running trip's context pace ``pace0`` and ``ambient_c``,
-#: issue 12 points 4-5).
+#: issue 12 points 4-5; the running trip's path matching state ``paths``, its trackers and
+#: candidate routes, issue 12 point 8).
 FORMAT_VERSION = 4
 #: Flag bit: the body is zlib-compressed.
 FLAG_ZLIB = 1
