@@ -193,7 +193,7 @@ def profile_build(
         out.print(
             f"built base profile of route {route} from {prof.trip_count} trips "
             f"({prof.length_m:.0f} m, grid {result.grid_step_m:.2f} m, "
-            f"normative {prof.normative_kwh(route_set.get(route).unladen_mass_kg):.2f} kWh)"
+            f"normative {prof.normative_kwh(prof.mass_kg):.2f} kWh)"
         )
         skipped = prof.provenance.get("skipped") or []
         if skipped:
@@ -268,7 +268,7 @@ def profile_prior(
         prof = build_prior_profile(r, bus_type=bus_type, n_trips=trips, seed=seed)
         with open_store(store) as st:
             st.save_profile(prof)
-        normative = prof.normative_kwh(r.unladen_mass_kg)
+        normative = prof.normative_kwh(prof.mass_kg)
         out.print(
             f"stored prior profile of route {route}: {prof.trip_count} simulated trips, "
             f"{prof.length_m:.0f} m, normative {normative:.2f} kWh"
@@ -542,6 +542,13 @@ def replay_cmd(
     power_sampling: PowerSamplingOpt = "instant",
     engine: EngineOpt = "batch",
     interval: IntervalOpt = None,
+    path_matching: Annotated[
+        bool,
+        typer.Option(
+            help="Follow trips along the routes file's polylines: recognise the route when "
+            "route_id is empty or wrong, flag diversions (per-sample engine).",
+        ),
+    ] = False,
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
@@ -568,6 +575,7 @@ def replay_cmd(
             update_history_trips=history,
             power_sampling=power_sampling,
             **_interval_fields(interval),
+            path_matching=path_matching,
         )
         route_set = load_routes(routes)
         _check_output("--out", out_path)
@@ -695,6 +703,14 @@ def evaluate_cmd(
             "--compare calibrated once on the training days).",
         ),
     ] = True,
+    context: Annotated[
+        bool,
+        typer.Option(
+            "--context/--no-context",
+            help="Start each trip from its context (ambient temperature, time of day, day "
+            "type: the route's context model from the training days; issue 12).",
+        ),
+    ] = True,  # EngineSettings.context_profiles's default
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -727,7 +743,11 @@ def evaluate_cmd(
             truth_frame = pd.read_csv(truth) if truth is not None else None
             fields = _interval_fields(interval) or {"interval_learned": interval_learned}
             settings = EngineSettings(
-                estimator=estimator, projection=projection, update_history_trips=history, **fields
+                estimator=estimator,
+                projection=projection,
+                update_history_trips=history,
+                context_profiles=context,
+                **fields,
             )
             out_dir.mkdir(parents=True, exist_ok=True)
             api = EngineApi(
@@ -804,7 +824,8 @@ def simulate_cmd(
         str,
         typer.Option(
             help="Comma-separated faults: high_rate, duplicates, "
-            "gaps, nan_current, no_drivetrain, diversion, all."
+            "gaps, nan_current, no_drivetrain, diversion, detour, no_route_id, "
+            "wrong_route_id, all."
         ),
     ] = "",
     charger: Annotated[bool, typer.Option(help="Opportunity chargers at terminals.")] = True,

@@ -43,7 +43,7 @@ from busenergy.routes.detector import TripDetector
 from busenergy.store.memory import MemoryStore
 from busenergy.telemetry.cleaning import SampleCleaner
 from busenergy.telemetry.readers import table_from_frame
-from tests.synth import make_day, route_set
+from tests.synth import add_detour, make_day, path_route_set, route_set
 
 VEHICLE = "snap-bus"
 
@@ -111,24 +111,38 @@ def case(
     estimator: str = "kalman",
     prior_share: float = 0.0,
     split: bool = False,
+    paths: bool = False,
     interval_min_trips: int = 10,
 ) -> Case:
-    """One vehicle's day (5 trips A/B/A/B/A) and run A over it."""
+    """One vehicle's day (5 trips A/B/A/B/A) and run A over it.
+
+    With ``paths`` (issue 12 point 8): path matching on, no route ids, a decoy route
+    sharing T-A's first 1000 m listed first, and a detour on the second T-A trip (1500 to
+    2200 m, after the decoy has turned off: a detour where it turns off would be taken for
+    it).
+    """
     day = make_day(VEHICLE, n_trips=5, seed=7, dt=1.0 / rate_hz, layover_s=60.0)
     routes = route_set()
+    if paths:
+        routes = path_route_set(branch_at_m=1000.0)
+        day = add_detour(day, 2, 1500.0, 2200.0).assign(route_id="")
     base = MemoryStore()
     s = EngineSettings(
         learning=learning,
         estimator=estimator,
         prior_recent_share=prior_share,
         battery_only_split=split,
+        path_matching=paths,
         interval_min_trips=interval_min_trips,
         interval_window_trips=max(interval_min_trips, 10),
     )
     if profiles == "base":
         for rid in ("T-A", "T-B"):
             # (with the split: profiles from a drive-train feed, the bus on battery alone)
-            build_profile(table_from_frame(day), routes, rid, base)
+            # (paths: built without the decoy, whose shared start zone would take T-A's
+            # trips in the geofence-only profile build)
+            build = path_route_set() if paths else routes
+            build_profile(table_from_frame(day), build, rid, base)
     frame = day
     if faults:
         rng = np.random.default_rng(11)
@@ -147,8 +161,9 @@ def case(
     store = copy.deepcopy(base)
     prof, learner = engine_on(store, c)
     eng = VehicleEngine(VEHICLE, routes, prof, learner, s, drivetrain)
-    events: dict[str, list[int]] = {"departure": [], "arrival": [], "gap": []}
+    events: dict[str, list[int]] = {"departure": [], "arrival": [], "gap": [], "path": []}
     running = False
+    path_state = (False, False)
     for i, sample in enumerate(samples):
         c.predictions.extend(feed(eng, [sample]))
         if (eng.trip is not None) != running:
@@ -156,6 +171,12 @@ def case(
             events["departure" if running else "arrival"].append(i)
         if eng.cleaner.gap_s > 0.0:
             events["gap"].append(i)
+        # (issue 12 point 8) diverted / rejoined, candidate routes told apart
+        trip = eng.trip
+        now = (False, False) if trip is None else (trip.diverted, bool(trip.candidates))
+        if now != path_state and trip is not None:
+            events["path"].append(i)
+        path_state = now
     eng.finish()
     c.events = events
     c.store = store_bits(store)
@@ -178,8 +199,12 @@ CASES = [
     (1, False, True, True, "base", "kalman", 0.0, True),  # the split at 1 Hz with faults
     # issue 12 point 6: learned interval tables from the second trip of a route on (a
     # running trip's tables and recorded points travel in the snapshot)
-    (10, True, True, True, "base", "kalman", 0.0, False, 1),
+    (10, True, True, True, "base", "kalman", 0.0, False, False, 1),
+    # issue 12 point 8: path matching (route told apart from a decoy, a detour and back)
+    (10, True, True, True, "base", "kalman", 0.0, False, True),
 ]
+LEARNED_INTERVAL_CASE = CASES[-2]
+PATH_CASE = CASES[-1]
 
 
 def run_with_cuts(c: Case, cuts: list[int], embed: bool, compress: bool) -> None:
@@ -273,10 +298,23 @@ def test_cases_cover_what_they_claim():
     )
     assert all("battery_only" in s.flags for s in battery.completed)
     # the learned-interval case uses learned tables after each route's first trip
-    learned = case(*CASES[-1])
+    learned = case(*LEARNED_INTERVAL_CASE)
     checks = [p[PREDICTION_COLUMNS.index("checks")] for p in learned.predictions if p is not None]
     ok = [bool(c & ck.INTERVAL_OK) for c in checks]
     assert any(ok) and not all(ok)
+    # issue 12 point 8: the path case holds a decoy told apart, a detour flagged and
+    # rejoined, and a snapshot of a trip in either state
+    p = case(*PATH_CASE)
+    final = restore_engine(p.final, p.routes, RouteProfiles(MemoryStore()), None, p.settings)
+    assert [t.route_id for t in final.completed] == ["T-A", "T-B", "T-A", "T-B", "T-A"]
+    assert ["diverted" in t.flags for t in final.completed] == [False, False, True, False, False]
+    assert len(p.events["path"]) >= 4  # candidates x 3 T-A trips, diverted, rejoined
+
+
+def test_cut_exactly_at_each_path_event():
+    c = case(*PATH_CASE)
+    for i in c.events["path"]:
+        run_with_cuts(c, [i, i + 1], embed=False, compress=False)
 
 
 # ---------------------------------------------------------------------- mid-trip helpers

@@ -18,10 +18,16 @@ PROFILE_OK = 1 << 7
 #: a prediction was produced for this sample and its values are finite; the engine cannot
 #: know whether a transport delivered it (an output layer that knows may clear the bit)
 OUTPUT_OK = 1 << 8
+#: (issue 12 point 8) the bus is on its route's reference path, or the route has none to
+#: compare with (or path matching is off); cleared while a diversion is flagged
+ON_PATH_OK = 1 << 9
+#: (issue 12 point 8) the trip's route is certain: no other candidate route still fits the
+#: track (cleared while routes that share the departure have not split yet)
+ROUTE_OK = 1 << 10
 #: (issue 12 point 6) the 90 % interval is calibrated: learned from at least
 #: ``interval_min_trips`` past trips of the route, or loaded (``--interval FILE``); unset, the
 #: trip carries the wide default band
-INTERVAL_OK = 1 << 9
+INTERVAL_OK = 1 << 11
 
 CHECKS: dict[str, int] = {
     "can_ok": CAN_OK,
@@ -33,6 +39,8 @@ CHECKS: dict[str, int] = {
     "reliability_ok": RELIABILITY_OK,
     "profile_ok": PROFILE_OK,
     "output_ok": OUTPUT_OK,
+    "on_path_ok": ON_PATH_OK,
+    "route_ok": ROUTE_OK,
     "interval_ok": INTERVAL_OK,
 }
 

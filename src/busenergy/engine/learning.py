@@ -21,10 +21,14 @@ from busenergy.engine.split import CHARGING
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
 from busenergy.profiles import updated_profile as average_updated
+from busenergy.profiles.context import ContextModel
 from busenergy.records import ProfileStore, TripSummary, choose_profile
 
 if TYPE_CHECKING:
     from busenergy.engine.settings import EngineSettings
+
+#: Flag of a trip that left its route's reference path (issue 12 point 8).
+DIVERTED = "diverted"
 
 #: Flag of a finished trip the store already held (same vehicle and departure time): it
 #: was neither stored nor learned from again.
@@ -33,12 +37,17 @@ ALREADY_STORED = "already_stored"
 
 @dataclass(frozen=True)
 class ActiveProfile:
-    """The profile a trip uses, with its lookup tables and what was passed over."""
+    """The profile a trip uses, with its lookup tables and what was passed over.
+
+    ``context`` (issue 12 point 4) is the route's context model, from its base profile's
+    provenance (:mod:`busenergy.profiles.context`); None when it has none.
+    """
 
     profile: RouteProfile
     kind: str
     lookup: ProfileLookup
     skipped: tuple[str, ...] = ()
+    context: ContextModel | None = None
 
 
 class RouteProfiles:
@@ -56,6 +65,7 @@ class RouteProfiles:
         self.store = store
         self.use_updated = use_updated
         self._cache: dict[str, ActiveProfile | None] = {}
+        self._contexts: dict[str, ContextModel | None] = {}
         self.problems: list[str] = []
         #: (issue 12 point 6) the routes' learned interval tables, shared like the
         #: profiles (:func:`interval_of` makes it on first use)
@@ -83,7 +93,41 @@ class RouteProfiles:
         self.problems.extend(skipped)
         if choice is None:
             return None
-        return ActiveProfile(choice.profile, choice.kind, choice.profile.lookup(), skipped)
+        context = self._context(route_id, choice.profile)
+        return ActiveProfile(
+            choice.profile, choice.kind, choice.profile.lookup(), skipped, context
+        )
+
+    def _context(self, route_id: str, profile: RouteProfile) -> ContextModel | None:
+        """The route's context model: from the base profile's provenance (issue 12).
+
+        Read once per route while an updated profile is in use (the base profile it came
+        from does not change under it); again whenever the base profile itself is chosen.
+        """
+        if profile.kind != "base" and route_id in self._contexts:
+            return self._contexts[route_id]
+        found = self._read_context(route_id, profile)
+        self._contexts[route_id] = found
+        return found
+
+    def _read_context(self, route_id: str, profile: RouteProfile) -> ContextModel | None:
+        base: RouteProfile | None = profile
+        if profile.kind != "base" and self.store is not None:
+            try:
+                base = self.store.load_profile(route_id, "base")
+            except ProfileError:
+                base = None
+        data = None if base is None else base.provenance.get("context")
+        if not isinstance(data, dict):
+            return None
+        try:
+            return ContextModel.from_dict(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            self.problems.append(
+                f"route {route_id!r}: the base profile's context model is malformed ({exc}); "
+                "trips start without it (build the profile again)"
+            )
+            return None
 
 
 def interval_of(profiles: RouteProfiles, settings: EngineSettings) -> IntervalBook:
@@ -197,6 +241,10 @@ class Learner:
             # (issue 8) a charger fed the battery during the trip: its measured energy is
             # not the trip's, nothing to learn from
             tp = None
+        if DIVERTED in flags:
+            # (issue 12 point 8) the trip left its route's path: its distances are not the
+            # route's, nothing to learn from
+            tp = None
         if not math.isfinite(summary.measured_kwh) or summary.measured_kwh == 0.0:
             if tp is not None:
                 flags.add("trip_data_unhealthy")
@@ -240,9 +288,16 @@ class Learner:
         the route is seen again (replayed from a checkpoint) and that many are pending,
         the update was lost with the process and is made now, from the same trips, as it
         would have been; when it was made, they are consumed and nothing happens.
+        (issue 12 point 1) It is made when the trip that caused it is seen again (the last
+        pending one), not at the first of the pending trips: the trips in between then run
+        on the profile they first ran on, so they hand the next trips the same reference
+        mass (the departure prior's ratio is to the trip's profile's mass).
         """
         route_id = summary.route_id
-        if not route_id or len(self.store.pending_trip_profiles(route_id)) < self.trips_per_update:
+        if not route_id:
+            return False
+        pending = self.store.pending_trip_profiles(route_id)
+        if len(pending) < self.trips_per_update or pending[-1][0] != summary.trip:
             return False
         mass_kg = tp.mass_kg if tp is not None else summary.mass_kg
         self.redone_updates += 1
@@ -255,7 +310,11 @@ class Learner:
         chosen = pending[-self.trips_per_update :]
         ids = [trip_id for trip_id, _ in pending]
         current = self.profiles.active(route_id)
-        mass = current.profile.mass_kg if current is not None else mass_kg
+        # (issue 12 point 1) RCI is per kg of real mass: the update averages it as it is,
+        # and its reference mass is the weighted mean of the previous profile's and the
+        # trips' estimated masses (the typical real mass of what it learned from); without
+        # a previous profile (the source's average of two), the trips' mean
+
         weight = (
             float(min(current.profile.trip_count, self.history_trips))
             if current is not None
@@ -265,7 +324,6 @@ class Learner:
             profile = average_updated(
                 [p for _, p in chosen],
                 route_id=route_id,
-                mass_kg=mass,
                 previous=current.profile if current else None,
                 previous_weight=weight,
             )

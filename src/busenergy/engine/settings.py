@@ -102,9 +102,17 @@ class EngineSettings:
         power alone, aux gain) move it away from the normative remainder with weight
         x^2 / (x^2 + h^2), x = the reference energy so far the filter has learned from as a
         share of the trip's; h is this value: the share at which the evidence weighs as
-        much as the normative estimate. 0 trusts the filters fully (before issue 8). The
-        battery-only value comes from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz).
-        With drive-train data both are 0: the ramps below do better there [1].
+        much as the normative estimate (the trip's prior: the departure prior's mass and
+        gain). 0 trusts the filters fully (before issue 8). The battery-only value comes
+        from ``benchmarks/battery_only.py`` (BT, 10 and 1 Hz). With drive-train data
+        (mass and aux 0.7, before 0: the ramps below alone) h = sigma_e / (sigma_theta
+        psi_tot) read on line 401 seed 11: the trip-to-trip spread of the final mass and
+        gain is 3.3 / 4.4 %, the filters' reading at 10-75 % of the trip lies 5.5-2.4 % /
+        19-2.3 % from it, h 0.2-0.6 / 0.35-0.45. Chosen among 0.3 / 0.5 / 0.7 (and mass 0.5,
+        aux 0.8) with ``benchmarks/battery_only.py --faults none`` on line 401 seeds 3, 7,
+        11 (7 also at 1 Hz), BT seed 8 and CNS-130 seeds 7, 8: guarantee failures 7 -> 0;
+        held out (401 seed 13 at 10 and 1 Hz, BT seed 12) 7 -> 0; ``make demo`` scenario
+        3 forecast at 10 / 25 / 50 % 4.13 / 4.04 / 3.32 -> 3.76 / 3.14 / 3.08 % [1].
     mass_ramp_from_share, mass_ramp_to_share, aux_ramp_from_share, aux_ramp_to_share : float
         (issue 8) With drive-train data a correction of the remainder (mass, aux gain)
         also waits for a minimum of evidence: its weight is multiplied by 0 up to the
@@ -181,6 +189,45 @@ class EngineSettings:
         more than the early forecast error, so issue 8's guarantee (forecast no worse
         than pre-trip) fails at 10 and 25 % (``benchmarks/battery_only.py --split``).
         Ignored with drive-train data.
+    context_profiles : bool
+        (issue 12 points 4 and 5) Start each trip from its context: the route's context
+        model (fitted at ``profile build``, :mod:`busenergy.profiles.context`) gives the
+        aux gain's and the mass's references at the current ambient temperature and the
+        departure's time-of-day band and day type, and the pace of the remaining running
+        time (:func:`busenergy.engine.context.start_prior`); the departure prior carries
+        the last trip's deviations from those references. A route whose base profile has
+        no context model, a bus that has reported no ``ambient_temperature`` yet, or
+        telemetry on battery power alone (as for the departure prior: there issue 8's
+        guarantee failed at 10 % on BT, 6.90 vs 6.72 % pre-trip) starts trips exactly as
+        without it. ``normative_kwh`` stays the source's. On by
+        default: on held-out days (``benchmarks/bench_context.py``, 8 cases of lines 401,
+        BT and CNS-130, other seeds, dates and seasons than any choice was made on) the
+        error at departure fell 6.10 -> 4.69 % and 5.77 -> 4.71 % (with the departure
+        prior, against it alone), at 10 % 5.01 -> 4.67 and 5.10 -> 4.76 %, from 25 % on
+        within 0.02 points; docs/context.md.
+    path_matching : bool
+        (issue 12 point 8) Follow each trip along its route's reference path (the routes
+        file's ``polyline``; :mod:`busenergy.routes.paths`): recognise the route from
+        the GPS track when the ``route_id`` column is empty, unknown or wrong (every route's
+        start zone is a candidate, the scheduled ones first; candidates that share the
+        departure are told apart by which path the bus keeps to), and flag a diversion
+        (the trip's distance progress freezes at the last on-path point, energy is
+        integrated on, the remainder's auxiliary part follows time; on rejoining, progress
+        resumes from where the bus rejoined). Routes without a ``polyline`` behave as
+        before. Off by default; the batch kernel does not reproduce it (replay falls back
+        to the per-sample engine with a notice).
+    path_on_m, path_off_m, path_off_after_m : float
+        (issue 12 point 8) Within ``path_on_m`` of the path the bus is on it (rejoining);
+        farther than ``path_off_m`` over ``path_off_after_m`` of odometer it has left it
+        [m], [m], [m].
+    diversion_max_m, diversion_max_s : float
+        (issue 12 point 8) A diverted trip that has driven this far, or this long, since
+        its last on-path point without rejoining is not coming back: it ends as abandoned,
+        flagged ``left_route`` and ``diverted`` [m], [s].
+    recognise_within_m : float
+        (issue 12 point 8) Candidate routes sharing the departure are compared over at most
+        this much of the trip; when several still fit (their paths have not split), the
+        trip keeps the first (scheduled) one, flagged ``route_ambiguous`` [m].
     """
 
     estimator: str = "kalman"
@@ -207,9 +254,9 @@ class EngineSettings:
     error_limit_pct: float = 20.0
     reliability_limit_pct: float = 80.0
     reliability_floor_share: float = 1.0
-    mass_half_share: float = 0.0
+    mass_half_share: float = 0.7
     battery_only_half_share: float = 0.8
-    aux_half_share: float = 0.0
+    aux_half_share: float = 0.7
     mass_ramp_from_share: float = 0.05
     mass_ramp_to_share: float = 0.15
     aux_ramp_from_share: float = 0.1
@@ -226,6 +273,14 @@ class EngineSettings:
     prior_mass_tau_s: float = 3600.0
     prior_aux_tau_s: float = 3600.0
     battery_only_split: bool = False
+    context_profiles: bool = True
+    path_matching: bool = False
+    path_on_m: float = 30.0
+    path_off_m: float = 60.0
+    path_off_after_m: float = 60.0
+    diversion_max_m: float = 5000.0
+    diversion_max_s: float = 1200.0
+    recognise_within_m: float = 3000.0
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -315,6 +370,31 @@ class EngineSettings:
             raise InputError(
                 f"engine setting battery_only_split must be true or false, got "
                 f"{self.battery_only_split!r}"
+            )
+        if not isinstance(self.context_profiles, bool):
+            raise InputError(
+                f"engine setting context_profiles must be true or false, got "
+                f"{self.context_profiles!r}"
+            )
+        if not isinstance(self.path_matching, bool):
+            raise InputError(
+                f"engine setting path_matching must be true or false, got {self.path_matching!r}"
+            )
+        for name in (
+            "path_on_m",
+            "path_off_m",
+            "path_off_after_m",
+            "diversion_max_m",
+            "diversion_max_s",
+            "recognise_within_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InputError(f"engine setting {name} must be finite and > 0, got {value}")
+        if self.path_on_m > self.path_off_m:
+            raise InputError(
+                f"engine setting path_on_m ({self.path_on_m}) must not exceed path_off_m "
+                f"({self.path_off_m})"
             )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")

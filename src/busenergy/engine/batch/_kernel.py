@@ -227,13 +227,19 @@ F_END = F_PREV + 5  # 5 values: the trip's end snapshot
     # charging while standing (issue 8): energy fed in, previous sample standing (1.0)
     F_CHARGED_J,
     F_PREV_STAND,
-) = range(F_END + 5, F_END + 38)
+    # (issue 12 point 1, mass is mass) the trip's reference mass (_Trip.mass_ref_kg), set
+    # and read by Python only
+    F_MASS_REF,
+    # context at departure (issue 12 points 4-5): the pace of the remaining running time,
+    # set by Python at the trip start (_Trip.pace0)
+    F_PACE0,
+) = range(F_END + 5, F_END + 40)
 #: Points of the interval tables (EngineSettings.INTERVAL_POINTS) [1].
 INT_POINTS = 11
 # (issue 12 point 6, learned interval) the trip's interval tables (set by Python at the
 # trip's start: the route's learned tables or the settings'), the projection recorded at
 # each table point (engine/interval.record_points) and the next point to record
-F_INT_LO = F_END + 38  # INT_POINTS values [%]
+F_INT_LO = F_END + 40  # INT_POINTS values [%]
 F_INT_HI = F_INT_LO + INT_POINTS  # INT_POINTS values [%]
 F_INT_PTS = F_INT_HI + INT_POINTS  # INT_POINTS values [kWh]
 F_INT_NEXT = F_INT_PTS + INT_POINTS  # index of the next point (as a float)
@@ -932,13 +938,14 @@ def _estimate(  # type: ignore[no-untyped-def]
     psi_tot = fs[F_PSI_TOT]
     source_kwh = m * psi_tot + n * aux_tot
     progress = d * fs[F_INV_LEN]
-    pace = el / t_ref_d if t_ref_d > 60.0 else 1.0
+    p0 = fs[F_PACE0]
+    pace = el / t_ref_d if t_ref_d > 60.0 else p0
     if pace > 2.0:
         pace = 2.0
     elif pace < 0.5:
         pace = 0.5
     if progress < 1.0:
-        pace = 1.0 + (pace - 1.0) * progress
+        pace = p0 + (pace - p0) * progress
     # the remainder's corrections: half-share weight times the evidence ramp (issue 8)
     m_rem = m
     h = pf[P_MASS_HALF] if drivetrain else pf[P_BATTERY_HALF]

@@ -34,7 +34,8 @@ import pyarrow.compute as pc
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
 from busenergy.engine.batch import _kernel as kn
-from busenergy.engine.fleet import STEP_COLUMNS
+from busenergy.engine.context import NEUTRAL, start_prior
+from busenergy.engine.fleet import AMBIENT_COLUMN, STEP_COLUMNS
 from busenergy.engine.interval import trip_errors_pct
 from busenergy.engine.learning import ActiveProfile, fleet_learning, interval_of, learn_interval
 from busenergy.engine.settings import EngineSettings
@@ -80,7 +81,11 @@ HONOURED_SETTINGS = frozenset(
         "interval_filter_z interval_learned interval_window_trips interval_min_trips "
         "interval_adapt_rate interval_bias_rate prior_recent_share prior_mass_tau_s "
         "prior_aux_tau_s "
-        "battery_only_split"
+        "battery_only_split context_profiles "
+        # (issue 12 point 8) inert while path_matching is off; path_matching on is refused
+        # by :func:`unsupported` (the kernel has no path matching)
+        "path_matching path_on_m path_off_m path_off_after_m diversion_max_m diversion_max_s "
+        "recognise_within_m"
     ).split()
 )
 
@@ -92,6 +97,8 @@ def unsupported(settings: EngineSettings) -> str | None:
     not listed there, or an estimator without a compiled stepper, is the reason given.
     """
     unknown = sorted(f for f in settings.__dataclass_fields__ if f not in HONOURED_SETTINGS)
+    if settings.path_matching:
+        unknown.append("path_matching")
     if unknown:
         return f"engine setting(s) {', '.join(unknown)} not reproduced by the kernel"
     spec = get_estimator(settings.estimator)
@@ -176,6 +183,18 @@ class _Tables:
 _EMPTY = np.zeros(1, dtype=np.float64)
 
 
+def _forward_filled(values: np.ndarray, before: float) -> np.ndarray:
+    """Per row, the last finite value up to it (``before`` until the first) [any]."""
+    n = values.shape[0]
+    finite = np.isfinite(values)
+    if not finite.any():
+        return np.full(n, before)
+    idx = np.where(finite, np.arange(n), -1)
+    np.maximum.accumulate(idx, out=idx)
+    out: np.ndarray = np.where(idx >= 0, values[np.maximum(idx, 0)], before)
+    return out
+
+
 class _Vehicle:
     """One vehicle's kernel state, recorder buffer and the trip Python knows of."""
 
@@ -193,6 +212,8 @@ class _Vehicle:
         "profile_kind",
         "completed",
         "recent",
+        "ambient_c",
+        "trip_ambient_c",
     )
 
     def __init__(self, vehicle_id: str, n_routes: int, has_drivetrain: bool) -> None:
@@ -205,6 +226,9 @@ class _Vehicle:
         self.profile_kind = "none"
         self.completed: list[TripSummary] = []
         self.recent = prior.UNKNOWN
+        #: The last finite ambient temperature the vehicle reported (issue 12) [degC].
+        self.ambient_c = math.nan
+        self.trip_ambient_c = math.nan
 
     def grow(self) -> None:
         n = self.rec[0].shape[0]
@@ -372,6 +396,11 @@ class BatchFleet:
             vcodes, vids_index = pd.factorize(np.asarray(vids, dtype=object)[vcodes], sort=False)
             vids = [str(v) for v in vids_index]
         cols = [part[c].to_numpy(dtype=np.float64, na_value=np.nan) for c in STEP_COLUMNS]
+        # (issue 12) the ambient temperature rides along after the step columns
+        if AMBIENT_COLUMN in part.columns:
+            cols.append(part[AMBIENT_COLUMN].to_numpy(dtype=np.float64, na_value=np.nan))
+        else:
+            cols.append(np.full(len(part), np.nan))
         return vcodes, vids, cols, self._route_codes(part["route_id"])
 
     def _arrow_inputs(
@@ -387,6 +416,11 @@ class BatchFleet:
         vcodes, vids = arrow_codes(part.column("vehicle_id"))
         # copies: the kernel takes writable arrays (read-only ones are another signature)
         cols = [np.array(arrow_numbers(part.column(c))) for c in STEP_COLUMNS]
+        # (issue 12) the ambient temperature rides along after the step columns
+        if AMBIENT_COLUMN in part.column_names:
+            cols.append(np.array(arrow_numbers(part.column(AMBIENT_COLUMN))))
+        else:
+            cols.append(np.full(part.num_rows, np.nan))
         rcodes, rids = arrow_codes(part.column("route_id"))
         return vcodes, vids, cols, self._codes_of(rcodes, rids)
 
@@ -426,15 +460,23 @@ class BatchFleet:
             view = [c[s0:s1] for c in cols]
             spans.append((veh, s0, view, rcode[s0:s1], rows[s0:s1]))
             self._run(k, spans, out, outi, heap)
+        ambient = [_forward_filled(view[-1], veh.ambient_c) for veh, _, view, *_ in spans]
         while heap:
             _, k = heapq.heappop(heap)
             veh = spans[k][0]
             ret = veh.st[kn.S_PENDING]
             if ret:
-                self._start_trip(veh)
+                # the vehicle's last ambient temperature up to the departure row, as the
+                # per-sample engine keeps it (VehicleEngine.step)
+                amb = ambient[k]
+                ev = int(veh.st[kn.S_EV_I])
+                self._start_trip(veh, float(amb[ev]) if amb.size else veh.ambient_c)
             else:
                 self._end_trip(veh)
             self._run(k, spans, out, outi, heap)
+        for veh_k, amb in zip(vehicles, ambient, strict=True):
+            if amb.size:
+                veh_k.ambient_c = float(amb[-1])
         if len(spans) == 1:  # one vehicle: its rows are in row order already
             used_n = int(spans[0][0].st[kn.S_OUT_N])
             if used_n == 0:
@@ -459,7 +501,7 @@ class BatchFleet:
     ) -> None:
         """Run vehicle ``k`` of the window up to its next shared event (pushed on the heap)."""
         veh, s0, view, rcode, rows = spans[k]
-        t, lat, lon, hdg, spd, odo, vb, ib, vd, idr = view
+        t, lat, lon, hdg, spd, odo, vb, ib, vd, idr = view[: len(STEP_COLUMNS)]
         while True:
             tb = veh.tables
             if tb is None:
@@ -481,23 +523,33 @@ class BatchFleet:
             return
 
     # ------------------------------------------------------------------ shared events
-    def _start_trip(self, veh: _Vehicle) -> None:
+    def _start_trip(self, veh: _Vehicle, ambient_c: float) -> None:
         """VehicleEngine._start_trip: the profile, trip id, limits, flags of a new trip."""
         fs, st = veh.fs, veh.st
         ri = int(st[kn.S_ROUTE])
         route = self.routes.routes[ri]
         anchor_t = float(fs[kn.F_ANCHOR])
         active = self.profiles.active(route.id)
+        # (issue 12 point 1) VehicleEngine._drive_theta0_for: the reference mass
+        reference_kg = active.profile.mass_kg if active is not None else route.reference_mass_kg
+        fs[kn.F_MASS_REF] = reference_kg
+        ctx = NEUTRAL
+        if self.settings.context_profiles and self.has_drivetrain and active is not None:
+            ctx = start_prior(active.context, active.lookup, active.kind, ambient_c, anchor_t)
         start = prior.departure_prior(
-            route.unladen_mass_kg,
+            reference_kg,
             self._drive_p0,
             self._aux_p0,
             veh.recent,
             anchor_t,
             self._prior,
+            ctx.mass_factor,
+            ctx.aux_factor,
         )
         fs[kn.F_MASS0] = start.mass_kg
         fs[kn.F_GAIN0] = start.aux_gain
+        fs[kn.F_PACE0] = ctx.pace_factor
+        veh.trip_ambient_c = ambient_c
         if active is None:
             tables, kind, normative, profile_ok = None, "none", math.nan, False
         else:
@@ -506,7 +558,7 @@ class BatchFleet:
                 tables = _Tables(active)
                 self._tables[id(active.lookup)] = tables
             kind = active.kind
-            normative = active.profile.normative_kwh(route.unladen_mass_kg)
+            normative = active.profile.normative_kwh(reference_kg)
             profile_ok = not active.skipped and active.profile.healthy
         veh.trip_id = (
             self.learner.new_trip_id(veh.vehicle_id, route.id, anchor_t)
@@ -517,7 +569,13 @@ class BatchFleet:
         veh.profile_kind = kind
         veh.tables = tables
         st[kn.S_TRIPNO] = self._trip_number(veh)
-        st[kn.S_CHECKS] = ck.ESTIMATION_ACTIVE | (ck.PROFILE_OK if profile_ok else 0)
+        # (issue 12 point 8) the kernel has no path matching: on the path, route certain
+        st[kn.S_CHECKS] = (
+            ck.ESTIMATION_ACTIVE
+            | ck.ON_PATH_OK
+            | ck.ROUTE_OK
+            | (ck.PROFILE_OK if profile_ok else 0)
+        )
         # (issue 12 point 6) the route's interval tables for this trip, learned or default
         int_lo, int_hi, int_ok = self._interval.tables(route.id)
         fs[kn.F_INT_LO : kn.F_INT_LO + kn.INT_POINTS] = int_lo
@@ -622,7 +680,7 @@ class BatchFleet:
         )
         record = None
         if status == "complete" and n_rec + 1 >= 2:
-            record = self._record(veh, rec, route.id, route.unladen_mass_kg, has_lookup)
+            record = self._record(veh, rec, route.id, route.reference_mass_kg, has_lookup)
         mass_kg, gain = float(fs[kn.F_MASS]), float(fs[kn.F_GAIN])
         if self.learner is not None:
             summary = self.learner.trip_finished(summary, record)
@@ -637,7 +695,7 @@ class BatchFleet:
                 self._interval.observe(route.id, errors)
         veh.recent = prior.recent_after_trip(
             veh.recent, t1, status, has_lookup, self.has_drivetrain, mass_kg,
-            route.unladen_mass_kg, gain, charged=CHARGING in summary.flags.split(";"),
+            float(fs[kn.F_MASS_REF]), gain, charged=CHARGING in summary.flags.split(";"),
         )
         if self.on_record is not None and record is not None:
             self.on_record(record, summary)
@@ -648,7 +706,7 @@ class BatchFleet:
         veh: _Vehicle,
         rec: list[np.ndarray],
         route_id: str,
-        unladen_mass_kg: float,
+        reference_mass_kg: float,
         has_lookup: bool,
     ) -> TripRecord | None:
         t, d, ed, ea = rec
@@ -665,8 +723,10 @@ class BatchFleet:
                 route_id=route_id,
                 vehicle_id=veh.vehicle_id,
                 trip_id=veh.trip_id,
-                mass_kg=float(veh.fs[kn.F_MASS]) if has_lookup else unladen_mass_kg,
+                mass_kg=float(veh.fs[kn.F_MASS]) if has_lookup else reference_mass_kg,
                 has_drivetrain=self.has_drivetrain,
+                start_time_s=float(veh.fs[kn.F_T0]),
+                ambient_c=veh.trip_ambient_c,
             )
         except ValueError:
             return None
