@@ -13,10 +13,22 @@ Layers, bottom to top (each depends only on the ones above it in this list):
 - ``cli``        the ``busenergy`` command
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
-try:
-    __version__ = version("busenergy")
-    """The installed version (package metadata, from ``pyproject.toml``)."""
-except PackageNotFoundError:  # pragma: no cover - run from a source tree never installed
-    __version__ = "0+unknown"
+__all__ = ["__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    """``__version__``: the installed version (package metadata, from ``pyproject.toml``),
+    read when first asked: reading package metadata costs ~0.1 s of CPU that a command
+    which never prints the version need not spend (issue 7 point 6)."""
+    if name != "__version__":
+        raise AttributeError(f"module 'busenergy' has no attribute {name!r}")
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        found = version("busenergy")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree never installed
+        found = "0+unknown"
+    globals()["__version__"] = found
+    return found

@@ -6,6 +6,7 @@ exits 2, with nothing in the store half-written (every store write is one transa
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import sys
 from collections.abc import Callable
@@ -13,13 +14,66 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+import typer._click.exceptions
+import typer.main
 from rich.table import Table
+from typer import _click as click  # typer 0.29 (pinned) runs on its own click
+from typer.core import TyperGroup
 
 from busenergy.console import UsageFailure, err, out
 from busenergy.console import errors as _errors
 
+#: The live system's commands, which live beside their layers: command -> module whose
+#: ``register(app)`` adds it. They are registered when one of them is run or the command
+#: list is shown, so ``busenergy replay`` imports none of them (asyncio, the broker clients,
+#: the service: ~0.3 s of CPU; issue 7 point 6). Their order is the help's.
+LAZY_COMMANDS: dict[str, str] = {
+    "serve": "busenergy.service.cli",
+    "publish": "busenergy.uplink.cli",
+    "onboard": "busenergy.onboard.cli",
+    "security": "busenergy.security.cli",
+}
+
+
+class _LazyGroup(TyperGroup):
+    """The top-level group: the commands of :data:`LAZY_COMMANDS` are loaded when asked."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        names = super().list_commands(ctx)
+        return names + [n for n in LAZY_COMMANDS if n not in names]
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        cmd = super().get_command(ctx, cmd_name)
+        if cmd is None and cmd_name in LAZY_COMMANDS:
+            cmd = _load_command(cmd_name)
+            self.add_command(cmd, cmd_name)
+        return cmd
+
+    def resolve_command(
+        self, ctx: click.Context, args: list[str]
+    ) -> tuple[str | None, click.Command | None, list[str]]:
+        try:
+            return super().resolve_command(ctx, args)
+        except click.exceptions.UsageError:
+            # an unknown command: load the others, so that "did you mean" knows them all
+            if not all(n in self.commands for n in LAZY_COMMANDS):
+                for name in LAZY_COMMANDS:
+                    self.get_command(ctx, name)
+                return super().resolve_command(ctx, args)
+            raise
+
+
+def _load_command(name: str) -> click.Command:
+    """The click command ``name`` that its layer's ``register(app)`` adds."""
+    import importlib
+
+    holder = typer.Typer()
+    importlib.import_module(LAZY_COMMANDS[name]).register(holder)
+    return typer.main.get_group(holder).commands[name]
+
+
 app = typer.Typer(
+    cls=_LazyGroup,
     add_completion=False,
     no_args_is_help=True,
     help="Energy prediction for battery-electric city buses.",
@@ -74,7 +128,13 @@ EngineOpt = Annotated[
 ]
 
 
-def _progress(label: str) -> tuple[Progress, Callable[[int, int], None]]:
+def _progress(label: str) -> tuple[Any, Callable[[int, int], None]]:
+    """A progress bar on stderr (a context) and its ``update(done, total)``; nothing, and
+    rich's progress module not imported, when stderr is not a terminal."""
+    if not err.is_terminal:
+        return contextlib.nullcontext(), lambda done, total: None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
     bar = Progress(
         TextColumn(label),
         BarColumn(),
@@ -82,7 +142,6 @@ def _progress(label: str) -> tuple[Progress, Callable[[int, int], None]]:
         TimeRemainingColumn(),
         console=err,
         transient=True,
-        disable=not err.is_terminal,
     )
     task = bar.add_task(label, total=1)
 
@@ -775,21 +834,6 @@ def simulate_cmd(
             console=out,
             data_dir=public_data,
         )
-
-
-def _register_live_commands() -> None:
-    """The live system's commands live beside their layers (each imports its heavy
-    dependencies only when run); they are registered here."""
-    from busenergy.onboard.cli import register as register_onboard
-    from busenergy.security.cli import register as register_security
-    from busenergy.service.cli import register as register_serve
-    from busenergy.uplink.cli import register as register_publish
-
-    for register in (register_serve, register_publish, register_onboard, register_security):
-        register(app)
-
-
-_register_live_commands()
 
 
 def main() -> None:

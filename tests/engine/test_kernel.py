@@ -241,6 +241,19 @@ def test_chunked_input_equals_whole(clean_day, clean_store):
     _assert_same(table, routes, clean_store, EngineSettings(), chunks=5, window_rows=7_777)
 
 
+def test_replaced_profiles_are_let_go(clean_day, clean_store):
+    """A learning replay makes a new profile every second trip; the kernel holds the tables
+    of each route's active profile only (issue 7 point 7: it kept one per profile ever
+    used, so a replay's memory grew with its trips)."""
+    tel, routes = clean_day
+    table = _table(tel)
+    fleet = BatchFleet(routes, copy.deepcopy(clean_store), EngineSettings(), True)
+    fleet.feed(table, on_batch=lambda batch: None)
+    fleet.finish()
+    assert fleet.learner is not None and fleet.learner.updates >= 2 * len(routes.ids)
+    assert 0 < len(fleet._tables) <= len(routes.ids)
+
+
 @pytest.mark.parametrize(
     ("power_sampling", "settings"),
     [

@@ -157,13 +157,13 @@ def _params(settings: EngineSettings, has_drivetrain: bool) -> tuple[np.ndarray,
 
 
 class _Tables:
-    """A profile lookup's tables as float64 arrays, built once per lookup."""
+    """A profile lookup's tables as float64 arrays, built once per active profile."""
 
     __slots__ = ("active", "psi", "aux_at", "time", "aux")
 
     def __init__(self, active: ActiveProfile) -> None:
         lk = active.lookup
-        self.active = active  # keeps the lookup alive while its id is a cache key
+        self.active = active
         self.psi = np.asarray(lk.psi_drive_kwh_kg, dtype=np.float64)
         self.aux_at = np.asarray(lk.aux_at_point_kwh, dtype=np.float64)
         self.time = np.asarray(lk.time_s, dtype=np.float64)
@@ -277,7 +277,10 @@ class BatchFleet:
         self._cand = np.zeros((0, nr), dtype=np.int64)
         self._unknown = np.zeros(0, dtype=np.int64)
         self._vehicles: dict[str, _Vehicle] = {}
-        self._tables: dict[int, _Tables] = {}
+        # per route the tables of its active profile; replaced when the profile is (a
+        # learning replay makes a new one every second trip: keyed by the lookup, the old
+        # ones stayed, and the replay's memory grew with its trips, issue 7 point 7)
+        self._tables: dict[str, _Tables] = {}
         # per trip number: (vehicle id, route id, trip id), for the predictions' text columns
         self._trip_meta: list[tuple[str, str, str]] = []
         self._done = 0
@@ -497,10 +500,10 @@ class BatchFleet:
         if active is None:
             tables, kind, normative, profile_ok = None, "none", math.nan, False
         else:
-            tables = self._tables.get(id(active.lookup))
+            tables = self._tables.get(route.id)
             if tables is None or tables.active is not active:
                 tables = _Tables(active)
-                self._tables[id(active.lookup)] = tables
+                self._tables[route.id] = tables
             kind = active.kind
             normative = active.profile.normative_kwh(route.unladen_mass_kg)
             profile_ok = not active.skipped and active.profile.healthy
