@@ -401,7 +401,9 @@ try:
 except SystemExit as exc:
     assert not exc.code, exc.code
 heavy = ("pandas", "matplotlib", "fastapi", "uvicorn", "nats", "aiomqtt", "scipy.linalg",
-         "busenergy.service.run", "busenergy.evaluate")
+         "busenergy.service.run", "busenergy.evaluate", "busenergy.onboard.cli",
+         "busenergy.security.cli", "busenergy.service.cli", "busenergy.uplink.cli",
+         "rich.progress")
 print("IMPORTED", *sorted(m for m in (*heavy, "numba") if m in sys.modules))
 """
 
@@ -842,3 +844,21 @@ def test_build_and_replay_on_postgresql(
     assert bad.exit_code == 2 and bad.stderr.startswith("busenergy: error:")
     with open_store(pg_store) as st:
         assert (len(st.list_profiles()), len(st.list_trips())) == before
+
+
+def test_live_commands_are_loaded_when_asked():
+    """The live commands are registered lazily (``busenergy replay`` imports none of them,
+    above): still listed by ``--help``, run, and suggested for a typo."""
+    from typer.testing import CliRunner
+
+    from busenergy.cli import LAZY_COMMANDS, app
+
+    runner = CliRunner()
+    listed = runner.invoke(app, ["--help"])
+    assert listed.exit_code == 0
+    assert all(f" {name} " in listed.output for name in LAZY_COMMANDS)
+    sub = runner.invoke(app, ["security", "--help"])
+    assert sub.exit_code == 0 and "nats-config" in sub.output
+    typo = runner.invoke(app, ["sever"])
+    assert typo.exit_code == 2
+    assert "Did you mean 'serve'" in typo.output + getattr(typo, "stderr", "")
