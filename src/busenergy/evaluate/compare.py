@@ -59,6 +59,9 @@ SOURCE_SETTINGS: dict[str, Any] = {
     "aux_ramp_to_share": 0.0,
     # issue 12 points 4-5: the source knew no context
     "context_profiles": False,
+    # issue 12 point 3: each of the source's trips starts from the reference (mass, gain 1),
+    # not from the bus's last trip
+    "prior_recent_share": 0.0,
 }
 
 #: Methods in the order the tables show them.
