@@ -906,3 +906,21 @@ def test_live_commands_are_loaded_when_asked():
     typo = runner.invoke(app, ["sever"])
     assert typo.exit_code == 2
     assert "Did you mean 'serve'" in typo.output + getattr(typo, "stderr", "")
+
+
+@pytest.mark.parametrize("command", ["serve", "publish", "onboard"])
+def test_every_broker_command_takes_the_shared_broker_options(command):
+    """``serve``, ``publish`` and ``onboard`` take the deployment's subject prefix and the
+    broker's CA bundle from one definition (``uplink/options.py``): same flag, same
+    environment variable, so one ``BUSENERGY_SUBJECT_PREFIX`` configures every part."""
+    import typer.main
+
+    from busenergy.cli import app
+
+    group = typer.main.get_command(app)
+    cmd = group.get_command(typer.Context(group), command)  # type: ignore[attr-defined]
+    assert cmd is not None
+    by_flag = {opt: p for p in cmd.params for opt in getattr(p, "opts", [])}
+    prefix, ca = by_flag["--subject-prefix"], by_flag["--broker-ca"]
+    assert (prefix.envvar, prefix.default) == ("BUSENERGY_SUBJECT_PREFIX", "busenergy")
+    assert (ca.envvar, ca.default) == ("BUSENERGY_BROKER_CA", None)

@@ -23,11 +23,13 @@ from busenergy.console import errors as _errors
 from busenergy.onboard.uplink import OnboardError, Uplink
 from busenergy.uplink.auth import DEFAULT_INBOX, NO_AUTH, BrokerAuth
 from busenergy.uplink.options import (
+    BrokerCaOption,
     MqttPasswordOption,
     MqttUserOption,
     NatsCredsOption,
     NatsPasswordOption,
     NatsUserOption,
+    SubjectPrefixOption,
 )
 
 #: ``--can-interface`` values: a recorded log, or a python-can interface.
@@ -314,27 +316,13 @@ def onboard_cmd(
     drivetrain: Annotated[
         bool, typer.Option(help="The bus sends traction-inverter voltage and current.")
     ] = True,
-    subject_prefix: Annotated[
-        str,
-        typer.Option(
-            "--subject-prefix",
-            envvar="BUSENERGY_SUBJECT_PREFIX",
-            help="First token of the NATS subjects / MQTT topics (as the service's).",
-        ),
-    ] = "busenergy",
+    subject_prefix: SubjectPrefixOption = "busenergy",
     nats_creds: NatsCredsOption = None,
     nats_user: NatsUserOption = None,
     nats_password: NatsPasswordOption = None,
     mqtt_user: MqttUserOption = None,
     mqtt_password: MqttPasswordOption = None,
-    broker_ca: Annotated[
-        Path | None,
-        typer.Option(
-            "--broker-ca",
-            envvar="BUSENERGY_BROKER_CA",
-            help="CA bundle of the broker's (or https service's) TLS certificate.",
-        ),
-    ] = None,
+    broker_ca: BrokerCaOption = None,
     token: Annotated[
         str | None,
         typer.Option(

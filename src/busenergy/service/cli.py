@@ -13,11 +13,13 @@ from typing import Annotated
 import typer
 
 from busenergy.uplink.options import (
+    BrokerCaOption,
     MqttPasswordOption,
     MqttUserOption,
     NatsCredsOption,
     NatsPasswordOption,
     NatsUserOption,
+    SubjectPrefixOption,
 )
 
 
@@ -112,27 +114,13 @@ def serve_cmd(
             "--mqtt", envvar="BUSENERGY_MQTT", help="Also take telemetry from this MQTT URL."
         ),
     ] = None,
-    subject_prefix: Annotated[
-        str,
-        typer.Option(
-            "--subject-prefix",
-            envvar="BUSENERGY_SUBJECT_PREFIX",
-            help="First token of the NATS subjects / MQTT topics (busenergy.telemetry.<id>).",
-        ),
-    ] = "busenergy",
+    subject_prefix: SubjectPrefixOption = "busenergy",
     nats_creds: NatsCredsOption = None,
     nats_user: NatsUserOption = None,
     nats_password: NatsPasswordOption = None,
     mqtt_user: MqttUserOption = None,
     mqtt_password: MqttPasswordOption = None,
-    broker_ca: Annotated[
-        Path | None,
-        typer.Option(
-            "--broker-ca",
-            envvar="BUSENERGY_BROKER_CA",
-            help="CA bundle of the brokers' TLS certificates (tls:// and mqtts:// URLs).",
-        ),
-    ] = None,
+    broker_ca: BrokerCaOption = None,
     read_token: Annotated[
         str | None,
         typer.Option(

@@ -12,11 +12,13 @@ from typing import Annotated
 import typer
 
 from busenergy.uplink.options import (
+    BrokerCaOption,
     MqttPasswordOption,
     MqttUserOption,
     NatsCredsOption,
     NatsPasswordOption,
     NatsUserOption,
+    SubjectPrefixOption,
 )
 
 
@@ -50,27 +52,13 @@ def publish_cmd(
     ack_timeout: Annotated[
         float, typer.Option(help="Seconds to wait for each acknowledgement before resending.")
     ] = 5.0,
-    subject_prefix: Annotated[
-        str,
-        typer.Option(
-            "--subject-prefix",
-            envvar="BUSENERGY_SUBJECT_PREFIX",
-            help="First token of the NATS subjects / MQTT topics (as the service's).",
-        ),
-    ] = "busenergy",
+    subject_prefix: SubjectPrefixOption = "busenergy",
     nats_creds: NatsCredsOption = None,
     nats_user: NatsUserOption = None,
     nats_password: NatsPasswordOption = None,
     mqtt_user: MqttUserOption = None,
     mqtt_password: MqttPasswordOption = None,
-    broker_ca: Annotated[
-        Path | None,
-        typer.Option(
-            "--broker-ca",
-            envvar="BUSENERGY_BROKER_CA",
-            help="CA bundle of the broker's (or https service's) TLS certificate.",
-        ),
-    ] = None,
+    broker_ca: BrokerCaOption = None,
     nats_inbox: Annotated[
         str,
         typer.Option(

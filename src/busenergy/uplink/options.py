@@ -1,4 +1,4 @@
-"""Broker credential options shared by ``busenergy serve``, ``publish`` and ``onboard``.
+"""Broker options shared by ``busenergy serve``, ``publish`` and ``onboard``.
 
 One definition of each option (flag, environment variable, help), used as the parameter's
 type in every command that talks to a broker.
@@ -33,11 +33,30 @@ MqttPasswordOption = Annotated[
     str | None,
     typer.Option("--mqtt-password", envvar="BUSENERGY_MQTT_PASSWORD", help="MQTT password."),
 ]
+SubjectPrefixOption = Annotated[
+    str,
+    typer.Option(
+        "--subject-prefix",
+        envvar="BUSENERGY_SUBJECT_PREFIX",
+        help="First token of the NATS subjects / MQTT topics (busenergy.telemetry.<id>); "
+        "the same in every part of a deployment.",
+    ),
+]
+BrokerCaOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--broker-ca",
+        envvar="BUSENERGY_BROKER_CA",
+        help="CA bundle of the broker's TLS certificate (tls://, mqtts:// and https:// URLs).",
+    ),
+]
 
 __all__ = [
+    "BrokerCaOption",
     "MqttPasswordOption",
     "MqttUserOption",
     "NatsCredsOption",
     "NatsPasswordOption",
     "NatsUserOption",
+    "SubjectPrefixOption",
 ]
