@@ -3,7 +3,7 @@
     python benchmarks/bench_context.py [--cases 401:3:2026-01-19:2026-01-22,...]
                                        [--buses 2] [--days 3] [--eval-buses 3]
                                        [--engine sample|batch] [--settings prior,both]
-                                       [--no-ambient]
+                                       [--no-ambient] [--plot docs/context.png]
 
 Issue 12, points 4 and 5. Each case ``route:seed:train_start:eval_date[:mix_start]``
 simulates ``--days`` training days of ``--buses`` buses from ``train_start`` (seed), and,
@@ -16,7 +16,9 @@ default), ``context`` (the context only) and ``both``. Prints per case and setti
 mean over trips of |forecast - measured| / measured [%] at departure (the trip's first
 projection) and at 10, 25, 50 and 90 % of the distance, and the all-cases means as
 ratios to ``prior`` (the departure prior alone) in the same process. ``--no-ambient``
-drops the ``ambient_temperature`` column (telemetry without it).
+drops the ``ambient_temperature`` column (telemetry without it). ``--plot`` draws, for
+the first and the last setting, the mean error at departure of all cases' trips by the
+outside temperature at departure and by the local departure time.
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ COLUMNS = ("forecast_0_pct", "forecast_10_pct", "forecast_25_pct")
 COLUMNS += ("forecast_50_pct", "forecast_90_pct")
 HEADS = ("departure", "10 %", "25 %", "50 %", "90 %")
 AT = (0.0, 0.1, 0.25, 0.5, 0.9)
+#: Bands of the plot: outside temperature at departure [degC] and local departure hour [h].
+TEMP_BANDS_C = (-30.0, 0.0, 10.0, 20.0, 50.0)
+HOUR_BANDS_H = (0.0, 7.0, 10.0, 15.0, 19.0, 24.0)
 DEFAULT_CASES = (
     "401:3:2026-01-19:2026-01-22,"  # same season, other seed and buses
     "401:3:2026-01-19:2026-07-15,"  # other season
@@ -85,6 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--eval-buses", type=int, default=3)
     ap.add_argument("--engine", default="sample", choices=("sample", "batch"))
     ap.add_argument("--settings", default=",".join(SETTINGS))
+    ap.add_argument("--plot", default="", help="PNG to draw (see above)")
     ap.add_argument(
         "--no-ambient",
         action="store_true",
@@ -138,6 +144,7 @@ def main(argv: list[str] | None = None) -> None:
                         f"{ctx.get('load', {}).get('shrink')}"
                     )
             table = table_from_frame(valid, label="validation")
+            offset_s = 3600.0 * ROUTE_PAIRS[route].utc_offset_h
             print(f"  {'setting':>8s} {'trips':>6s} " + " ".join(f"{h:>9s}" for h in HEADS))
             for k, name in enumerate(names):
                 path = f"{tmp}/s{k}.sqlite"
@@ -146,6 +153,7 @@ def main(argv: list[str] | None = None) -> None:
                     out = replay(table, route_set, store, replace(SETTINGS[name]),
                                  engine=args.engine)  # fmt: skip
                 errors = trip_errors(out.trips, out.predictions, at=AT).assign(case=case)
+                errors = _with_departure(errors, out.trips, valid, offset_s)
                 totals[name].append(errors)
                 m = errors[list(COLUMNS)].mean()
                 print(f"  {name:>8s} {len(errors):6d} " + " ".join(f"{m[c]:9.2f}" for c in COLUMNS))
@@ -161,6 +169,77 @@ def main(argv: list[str] | None = None) -> None:
                 for c in COLUMNS
             )
         )
+    if args.plot:
+        _plot({n: pd.concat(totals[n], ignore_index=True) for n in names}, names, args)
+
+
+def _with_departure(
+    errors: pd.DataFrame, trips: pd.DataFrame, valid: pd.DataFrame, offset_s: float
+) -> pd.DataFrame:
+    """``errors`` with each trip's outside temperature at departure [degC] (the bus's first
+    telemetry row from the trip's start, NaN without the column) and local hour [h]."""
+    start = trips.set_index("trip")["start_time"].astype(float)
+    veh = trips.set_index("trip")["vehicle_id"].astype(str)
+    temp, hour = [], []
+    for trip in errors["trip"]:
+        t0 = float(start[trip])
+        hour.append(((t0 + offset_s) % 86400.0) / 3600.0)
+        if "ambient_temperature" not in valid:
+            temp.append(float("nan"))
+            continue
+        rows = valid[(valid["vehicle_id"] == veh[trip]) & (valid["time"] >= t0)]
+        temp.append(float(rows["ambient_temperature"].iloc[0]) if len(rows) else float("nan"))
+    return errors.assign(ambient_c=temp, local_hour=hour)
+
+
+def band_means(values: pd.Series, errors: pd.Series, edges: tuple[float, ...]) -> pd.DataFrame:
+    """Mean of ``errors`` and trip count per band of ``values`` (left-closed bands)."""
+    band = pd.cut(values, list(edges), right=False)
+    g = errors.groupby(band, observed=False)
+    return pd.DataFrame({"mean": g.mean(), "trips": g.size()})
+
+
+def _plot(errors: dict[str, pd.DataFrame], names: list[str], args: argparse.Namespace) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    labels = {
+        "neither": "route profile only",
+        "prior": "without context (last trip only)",
+        "context": "context only",
+        "both": "with context (temperature, time of day)",
+    }
+    shown = [names[0], names[-1]] if len(names) > 1 else names
+    fig, axes = plt.subplots(1, 2, figsize=(8.6, 3.6), sharey=True)
+    panels = (
+        ("ambient_c", TEMP_BANDS_C, "outside temperature at departure [°C]",
+         ["below 0", "0 to 10", "10 to 20", "20 and above"]),
+        ("local_hour", HOUR_BANDS_H, "local departure time [h]",
+         ["before 7", "7-10", "10-15", "15-19", "19 and later"]),
+    )  # fmt: skip
+    for ax, (col, edges, xlabel, ticks) in zip(axes, panels, strict=True):
+        x = np.arange(len(edges) - 1)
+        width = 0.8 / len(shown)
+        for k, name in enumerate(shown):
+            b = band_means(errors[name][col], errors[name]["forecast_0_pct"], edges)
+            ax.bar(x + (k - (len(shown) - 1) / 2) * width, b["mean"], width,
+                   label=labels.get(name, name))  # fmt: skip
+        counts = band_means(errors[shown[0]][col], errors[shown[0]]["forecast_0_pct"], edges)
+        ax.set_xticks(x, [f"{t}\n({n} trips)" for t, n in zip(ticks, counts["trips"], strict=True)],
+                      fontsize=8)  # fmt: skip
+        ax.set_xlabel(xlabel)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("error of the forecast at departure [%]")
+    axes[0].legend(fontsize=8, loc="upper left")
+    cases = args.cases.split(",")
+    routes = ", ".join(dict.fromkeys(c.split(":")[0] for c in cases))
+    fig.suptitle(f"{len(cases)} held-out cases, routes {routes}: mean over trips", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(args.plot, dpi=100)
+    print(f"plot: {args.plot}")
 
 
 if __name__ == "__main__":

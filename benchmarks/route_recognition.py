@@ -15,6 +15,10 @@ right route), and for the detour trips the mean end-of-trip forecast error at 10
 
     .venv/bin/python benchmarks/route_recognition.py --route 401 --seed 3 --buses 2 --days 2
 
+``--plot PATH`` draws the first detour trip the path matching found on the right route: its
+GPS track on a map with the route's reference path (the samples off the path in red) and its
+``progress`` over time, with path matching and without.
+
 Uses the ``busenergy`` command of the same environment (simulate, replay).
 """
 
@@ -170,6 +174,7 @@ def main() -> None:
     ap.add_argument(
         "--only", default="", help="Comma-separated cases to replay again (others reused)."
     )
+    ap.add_argument("--plot", type=Path, default=None, help="PNG of one detour trip (see above)")
     a = ap.parse_args()
     w = a.work
     w.mkdir(parents=True, exist_ok=True)
@@ -211,6 +216,77 @@ def main() -> None:
     pd.set_option("display.width", 250)
     pd.set_option("display.max_columns", 30)
     print(df.round(2).to_string(index=False))
+    if a.plot:
+        plot_detour(w, truth_det, a.plot)
+
+
+def _trip_track(w: Path, name: str, truth_row: pd.Series, tel: pd.DataFrame) -> pd.DataFrame:
+    """The found trip's predictions (time, progress, checks) with the bus's lat/lon."""
+    trips = pd.read_csv(w / f"{name}_trips.csv")
+    c = trips[
+        (trips.vehicle_id == truth_row.vehicle_id)
+        & ((trips.start_time - truth_row.start_time).abs() < 60)
+    ]
+    if not len(c):
+        return pd.DataFrame()
+    cols = ["time", "trip", "route_id", "progress", "checks"]
+    pred = pd.read_csv(w / f"{name}.csv", usecols=cols)
+    p = pred[pred.trip == c.trip.iloc[0]].sort_values("time")
+    g = tel[tel.vehicle_id == truth_row.vehicle_id][["time", "lat", "lon"]].sort_values("time")
+    return pd.merge_asof(p, g, on="time", direction="nearest")
+
+
+def plot_detour(w: Path, truth: pd.DataFrame, out: Path) -> None:
+    """Map and progress of the first detour trip found on its right route (see --plot)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tel = pd.read_csv(w / "detour" / "telemetry.csv", usecols=["time", "vehicle_id", "lat", "lon"])
+    tel = tel.assign(vehicle_id=tel.vehicle_id.astype(str))
+    on = pd.DataFrame()
+    row = None
+    for _, r in truth[truth.detour_m.notna()].iterrows():
+        on = _trip_track(w, "detour_on", r, tel)
+        if len(on) and on.route_id.iloc[-1] == r.route_id and ((on.checks & ON_PATH_OK) == 0).any():
+            row = r
+            break
+    if row is None:
+        print("plot: no detour trip found on its route with path matching; nothing drawn")
+        return
+    off = _trip_track(w, "detour_off", row, tel)
+    routes = tomllib.loads((w / "detour" / "routes.toml").read_text())["routes"]
+    line = np.asarray(next(r["polyline"] for r in routes if r["id"] == row.route_id), float)
+    away = (on.checks & ON_PATH_OK) == 0
+    minutes = (on.time - on.time.iloc[0]) / 60.0
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(8.0, 6.4), height_ratios=(1.0, 1.0))
+    ax.plot(line[:, 1], line[:, 0], "-", color="0.6", lw=5, label="the route's path")
+    ax.plot(on.lon[~away], on.lat[~away], ".", ms=1.5, color="tab:blue", label="GPS, on the path")
+    ax.plot(on.lon[away], on.lat[away], ".", ms=3, color="tab:red",
+            label="GPS, off the path (diverted)")  # fmt: skip
+    ax.set_aspect(1.0 / math.cos(math.radians(float(line[:, 0].mean()))))
+    ax.set_xlabel("longitude [°]")
+    ax.set_ylabel("latitude [°]")
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=8, loc="lower right", markerscale=4)
+    ax.set_title(f"{row.vehicle_id} on route {row.route_id}, no route id in the telemetry: "
+                 f"roadworks detour from {row.detour_m / 1000:.1f} km", fontsize=9)  # fmt: skip
+    if len(off):
+        bx.plot((off.time - on.time.iloc[0]) / 60.0, 100.0 * off.progress, "--", color="0.5",
+                label="without path matching")  # fmt: skip
+    bx.plot(minutes, 100.0 * on.progress, "-", color="tab:blue", lw=1.2,
+            label="with path matching")  # fmt: skip
+    bx.plot(minutes[away], 100.0 * on.progress[away], ".", ms=2.5, color="tab:red",
+            label="off the path: progress held")  # fmt: skip
+    bx.set_xlabel("minutes since departure")
+    bx.set_ylabel("progress along the route [%]")
+    bx.set_title("how far along the route the engine thinks the bus is", fontsize=9)
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=8, loc="upper left", markerscale=3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    print(f"plot: {out} (trip of {row.vehicle_id} at {row.start_time:.0f})")
 
 
 if __name__ == "__main__":
