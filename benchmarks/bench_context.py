@@ -3,7 +3,8 @@
     python benchmarks/bench_context.py [--cases 401:3:2026-01-19:2026-01-22,...]
                                        [--buses 2] [--days 3] [--eval-buses 3]
                                        [--engine sample|batch] [--settings prior,both]
-                                       [--no-ambient] [--plot docs/context.png]
+                                       [--no-ambient] [--plot docs/context-departure.png]
+                                       [--trips-out trips.csv] [--replot trips.csv]
 
 Issue 12, points 4 and 5. Each case ``route:seed:train_start:eval_date[:mix_start]``
 simulates ``--days`` training days of ``--buses`` buses from ``train_start`` (seed), and,
@@ -18,7 +19,8 @@ projection) and at 10, 25, 50 and 90 % of the distance, and the all-cases means 
 ratios to ``prior`` (the departure prior alone) in the same process. ``--no-ambient``
 drops the ``ambient_temperature`` column (telemetry without it). ``--plot`` draws, for
 the first and the last setting, the mean error at departure of all cases' trips by the
-outside temperature at departure and by the local departure time.
+outside temperature at departure and by the local departure time; ``--trips-out`` writes
+every trip's errors, ``--replot`` draws ``--plot`` again from such a file.
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ COLUMNS += ("forecast_50_pct", "forecast_90_pct")
 HEADS = ("departure", "10 %", "25 %", "50 %", "90 %")
 AT = (0.0, 0.1, 0.25, 0.5, 0.9)
 #: Bands of the plot: outside temperature at departure [degC] and local departure hour [h].
-TEMP_BANDS_C = (-30.0, 0.0, 10.0, 20.0, 50.0)
-HOUR_BANDS_H = (0.0, 7.0, 10.0, 15.0, 19.0, 24.0)
+TEMP_BANDS_C = (-40.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 60.0)
+HOUR_BANDS_H = (0.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0, 15.0, 19.0, 24.0)
 DEFAULT_CASES = (
     "401:3:2026-01-19:2026-01-22,"  # same season, other seed and buses
     "401:3:2026-01-19:2026-07-15,"  # other season
@@ -91,6 +93,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--engine", default="sample", choices=("sample", "batch"))
     ap.add_argument("--settings", default=",".join(SETTINGS))
     ap.add_argument("--plot", default="", help="PNG to draw (see above)")
+    ap.add_argument("--trips-out", default="", help="CSV of every trip's errors per setting")
+    ap.add_argument("--replot", default="", help="draw --plot from a --trips-out CSV, run nothing")
     ap.add_argument(
         "--no-ambient",
         action="store_true",
@@ -98,6 +102,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = ap.parse_args(argv)
     names = args.settings.split(",")
+    if args.replot:
+        saved = pd.read_csv(args.replot)
+        _plot({n: saved[saved["setting"] == n] for n in names}, names, args)
+        return
     totals: dict[str, list[pd.DataFrame]] = {n: [] for n in names}
     for case in args.cases.split(","):
         parts = case.split(":")
@@ -169,8 +177,11 @@ def main(argv: list[str] | None = None) -> None:
                 for c in COLUMNS
             )
         )
+    per_trip = {n: pd.concat(totals[n], ignore_index=True) for n in names}
+    if args.trips_out:
+        pd.concat([t.assign(setting=n) for n, t in per_trip.items()]).to_csv(args.trips_out)
     if args.plot:
-        _plot({n: pd.concat(totals[n], ignore_index=True) for n in names}, names, args)
+        _plot(per_trip, names, args)
 
 
 def _with_departure(
@@ -213,31 +224,34 @@ def _plot(errors: dict[str, pd.DataFrame], names: list[str], args: argparse.Name
         "both": "with context (temperature, time of day)",
     }
     shown = [names[0], names[-1]] if len(names) > 1 else names
-    fig, axes = plt.subplots(1, 2, figsize=(8.6, 3.6), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(8.6, 3.8), sharey=True)
     panels = (
-        ("ambient_c", TEMP_BANDS_C, "outside temperature at departure [°C]",
-         ["below 0", "0 to 10", "10 to 20", "20 and above"]),
-        ("local_hour", HOUR_BANDS_H, "local departure time [h]",
-         ["before 7", "7-10", "10-15", "15-19", "19 and later"]),
-    )  # fmt: skip
-    for ax, (col, edges, xlabel, ticks) in zip(axes, panels, strict=True):
-        x = np.arange(len(edges) - 1)
+        ("ambient_c", TEMP_BANDS_C, "outside temperature at departure [°C]"),
+        ("local_hour", HOUR_BANDS_H, "local departure time [h]"),
+    )
+    for ax, (col, edges, xlabel) in zip(axes, panels, strict=True):
+        bands = {n: band_means(errors[n][col], errors[n]["forecast_0_pct"], edges) for n in shown}
+        keep = (bands[shown[0]]["trips"] > 0).to_numpy()  # bands with no trip are left out
+        ticks = [
+            f"{lo:g} to {hi:g}\n({n} trips)"
+            for lo, hi, n in zip(edges[:-1], edges[1:], bands[shown[0]]["trips"], strict=True)
+        ]
+        x = np.arange(int(keep.sum()))
         width = 0.8 / len(shown)
         for k, name in enumerate(shown):
-            b = band_means(errors[name][col], errors[name]["forecast_0_pct"], edges)
-            ax.bar(x + (k - (len(shown) - 1) / 2) * width, b["mean"], width,
+            ax.bar(x + (k - (len(shown) - 1) / 2) * width, bands[name]["mean"][keep], width,
                    label=labels.get(name, name))  # fmt: skip
-        counts = band_means(errors[shown[0]][col], errors[shown[0]]["forecast_0_pct"], edges)
-        ax.set_xticks(x, [f"{t}\n({n} trips)" for t, n in zip(ticks, counts["trips"], strict=True)],
-                      fontsize=8)  # fmt: skip
+        ax.set_xticks(x, [t for t, ok in zip(ticks, keep, strict=True) if ok], fontsize=7)
         ax.set_xlabel(xlabel)
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("error of the forecast at departure [%]")
-    axes[0].legend(fontsize=8, loc="upper left")
+    handles, names_ = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names_, fontsize=8, loc="upper right", ncol=len(shown))
     cases = args.cases.split(",")
     routes = ", ".join(dict.fromkeys(c.split(":")[0] for c in cases))
-    fig.suptitle(f"{len(cases)} held-out cases, routes {routes}: mean over trips", fontsize=9)
-    fig.tight_layout()
+    fig.suptitle(f"{len(cases)} held-out cases, routes {routes}: mean over trips", fontsize=9,
+                 x=0.01, ha="left")  # fmt: skip
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.93))
     fig.savefig(args.plot, dpi=100)
     print(f"plot: {args.plot}")
 
