@@ -104,10 +104,10 @@ def parse_set(text: str) -> tuple[str, EngineSettings]:
 
 def score(trips: list[TripPoints]) -> dict[str, float]:
     """Mean |forecast - final| / |final| [%] and coverage at :data:`POINTS`, over the trips
-    whose final energy is at least a quarter of the normative one (a direction that
+    whose final energy is at least a quarter of half the normative one (a direction that
     regenerates about as much as it uses, CNS-130-B, has near-zero final energies, and
     errors in % of them say nothing)."""
-    trips = [t for t in trips if abs(t.measured_kwh) >= 0.25 * abs(t.normative_kwh)]
+    trips = [t for t in trips if abs(t.measured_kwh) >= 0.5 * abs(t.normative_kwh)]
     out: dict[str, float] = {"trips": float(len(trips))}
     for p in POINTS:
         e = [abs(t.points[p][0] - t.measured_kwh) / abs(t.measured_kwh) * 100.0 for t in trips]

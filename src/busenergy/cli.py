@@ -595,7 +595,7 @@ def replay_cmd(
             help="In a profile update the profile in use counts as at most this many trips "
             "(0: the source's plain average of the two new trips).",
         ),
-    ] = 14,
+    ] = 40,  # EngineSettings.update_history_trips's default
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
     power_sampling: PowerSamplingOpt = "instant",
@@ -739,7 +739,7 @@ def evaluate_cmd(
             help="In a profile update the profile in use counts as at most this many trips "
             "(0: the source's plain average of the two new trips).",
         ),
-    ] = 14,
+    ] = 40,  # EngineSettings.update_history_trips's default
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     engine: EngineOpt = "batch",
     compare: Annotated[
@@ -770,6 +770,15 @@ def evaluate_cmd(
             "type: the route's context model from the training days; issue 12).",
         ),
     ] = True,  # EngineSettings.context_profiles's default
+    utc_offset_h: Annotated[
+        float,
+        typer.Option(
+            "--utc-offset-h",
+            help="Offset of the routes' local time from UTC [h]: training and validation "
+            "days are local service days (0: UTC days; a route far from UTC, e.g. Cairns "
+            "+10, has service days that span two UTC dates).",
+        ),
+    ] = 0.0,
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -798,7 +807,12 @@ def evaluate_cmd(
         for rid in ids:
             route_set.get(rid)
         with _open(files) as source:
-            train, validation = split_days(source, validation_days=validation_days)
+            try:
+                train, validation = split_days(
+                    source, validation_days=validation_days, utc_offset_h=utc_offset_h
+                )
+            except ValueError as exc:
+                raise UsageFailure(f"--utc-offset-h: {exc}") from exc
             truth_frame = pd.read_csv(truth) if truth is not None else None
             fields = _interval_fields(interval) or {"interval_learned": interval_learned}
             settings = EngineSettings(

@@ -138,3 +138,21 @@ def test_summary_table_means_and_coverage():
     assert_allclose(row["error_pre-trip"], 10.0)  # |11 - 10| / 10 and |9 - 10| / 10
     assert_allclose(row["coverage_pre-trip"], 0.5)
     assert len(per_trip) == 2 * 6
+
+
+def test_collector_leaves_out_trips_a_charger_fed():
+    """A trip flagged ``charging`` (a charger fed the battery during it: CNS-130-B's
+    opportunity charger) has a measured energy that is not the trip's; scoring forecasts
+    against it gave errors of hundreds of % (held-out CNS-130): it is left out and counted."""
+    c = PointCollector(["R"])
+    c.rows([_prediction("a", 0.0, 10.0), _prediction("b", 0.0, 20.0)])
+    done = TripSummary("v", "R", "a", 0.0, 1.0, 1.0, 10.2, 10.0, 10.5, "base", "complete")
+    fed = TripSummary(
+        "v", "R", "b", 0.0, 1.0, 1.0, -1.5, 20.0, 20.5, "base", "complete",
+        flags="charging;restarted",
+    )  # fmt: skip
+    c.trips([done, fed])
+    assert [t.trip for t in c.trips_points] == ["a"]
+    assert c.charging_excluded == 1
+    assert c.skipped == 0
+    assert not c._buffers

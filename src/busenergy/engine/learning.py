@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from busenergy.engine.interval import IntervalBook, interval_book
+from busenergy.engine.settings import DEFAULT_UPDATE_HISTORY_TRIPS
 from busenergy.engine.split import CHARGING
 from busenergy.errors import ProfileError
 from busenergy.profiles import ProfileLookup, RouteProfile, TripRecord, trip_profile
@@ -192,7 +193,7 @@ class Learner:
         profiles: RouteProfiles,
         learning: bool = True,
         trips_per_update: int = 2,
-        history_trips: int = 14,
+        history_trips: int = DEFAULT_UPDATE_HISTORY_TRIPS,
     ) -> None:
         self.store = store
         self.history_trips = history_trips

@@ -32,6 +32,17 @@ DEFAULT_INTERVAL_HIGH_PCT: tuple[float, ...] = (
 )  # fmt: skip
 
 
+#: (issue 12) In a profile update the profile in use counts as at most this many trips.
+#: 40, before 14: on the training cases of ``benchmarks/bench_accuracy.py`` (line 401
+#: seeds 3 and 7, January -> January / July / April; BT seed 8 January -> April; CNS-130
+#: seed 7 January) the mean over cases of the forecast error fell at every point
+#: (pre-trip 5.21 -> 5.09 %, 10 % 4.49 -> 4.30, 25 % 4.26 -> 4.10, 50 % 2.96 -> 2.89,
+#: 90 % 1.20 -> 1.17); 80 gave the same (the profiles there count fewer trips), and
+#: shorter histories (the source's 0, or 4) were worse on every case: 0 gave 5.21 -> 6.3 %
+#: pre-trip on the 401 and BT cases. BT seed 8 alone is 0.0-0.08 points worse with 40.
+DEFAULT_UPDATE_HISTORY_TRIPS = 40
+
+
 @dataclass(frozen=True)
 class EngineSettings:
     """How the per-vehicle engine estimates, projects and learns.
@@ -48,7 +59,8 @@ class EngineSettings:
         Store trip profiles and update the route profile after every second trip.
     update_history_trips : int
         In a profile update the profile in use counts as at most this many trips, blended
-        with the two new ones; 0 is the source's plain average of the two [1].
+        with the two new ones; 0 is the source's plain average of the two
+        (:data:`DEFAULT_UPDATE_HISTORY_TRIPS`: how 40 was chosen) [1].
     mass_update_after_m : float
         The mass filter starts once the bus has travelled this far in the trip [m].
     nominal_dt_s : float
@@ -233,7 +245,7 @@ class EngineSettings:
     estimator: str = "kalman"
     projection: str = "remainder"
     learning: bool = True
-    update_history_trips: int = 14
+    update_history_trips: int = DEFAULT_UPDATE_HISTORY_TRIPS
     mass_update_after_m: float = 100.0
     nominal_dt_s: float = 0.1
     gap_s: float = 1.0

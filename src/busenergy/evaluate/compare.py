@@ -373,6 +373,12 @@ def run_comparison(
         f"{len(train_source.trips_points)}; held-out trips: ours {len(held_ours.trips_points)}, "
         f"source {len(held_source.trips_points)}"
     )
+    if held_ours.charging_excluded or train_ours.charging_excluded:
+        notes.append(
+            f"trips a charger fed during the trip (flag charging) not scored, their measured "
+            f"energy is not the trip's: training {train_ours.charging_excluded}, held out "
+            f"{held_ours.charging_excluded}"
+        )
     table, per_trip = summarise_methods(results)
     # block end-of-trip SoC: the training trips' kWh per % of SoC, the held-out SoC trace
     train_soc = soc_lookup(train)

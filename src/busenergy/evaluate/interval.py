@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from busenergy.engine.split import CHARGING
 from busenergy.evaluate.metrics import FORECAST_FRACTIONS, accumulated_tracking_error_pct
 
 #: Progress points of the interval tables (EngineSettings.INTERVAL_POINTS of them) [1].
@@ -152,6 +153,10 @@ class PointCollector:
         self.trips_points: list[TripPoints] = []
         #: Trips that ended other than complete, or of other routes [1].
         self.skipped = 0
+        #: Complete trips left out because a charger fed the battery during them (flag
+        #: ``charging``): their measured energy is not the trip's, so no forecast of it can
+        #: be scored (as :func:`busenergy.evaluate.guarantee.trip_errors` leaves them out) [1].
+        self.charging_excluded = 0
 
     def rows(self, batch: Any) -> None:
         """Buffer a batch of predictions (Prediction tuples or a RecordBatch) by trip."""
@@ -190,6 +195,9 @@ class PointCollector:
                 continue
             if self.wanted is not None and str(row.get("route_id")) not in self.wanted:
                 self.skipped += 1
+                continue
+            if CHARGING in str(row.get("flags", "") or "").split(";"):
+                self.charging_excluded += 1
                 continue
             frame = {c: np.concatenate([p[c] for p in pieces]) for c in _COLUMNS}
             self.trips_points.append(trip_points(frame, row))
