@@ -15,8 +15,9 @@ the means over the cases. ``--diagnose`` also prints, per case, where the error 
 :func:`diagnose`.
 
 Cases ``route:seed:train_start:eval_date[:train_buses:train_days:eval_buses:eval_seed]``;
-the named ones (:data:`CASES`) are the training cases of this work (tuned on) and the
-held-out ones (``held-*``, measured once).
+the named ones (:data:`CASES`) are the training cases (tuned on); the held-out
+measurement is ``busenergy evaluate --compare`` on other seeds (README, "How sure is a
+trip forecast").
 """
 
 from __future__ import annotations
@@ -43,17 +44,14 @@ from busenergy.store import open_store
 from busenergy.telemetry import table_from_frame
 
 POINTS = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9)
-#: Training cases (every choice is made on these) and held-out ones.
+#: The training cases: every choice of this benchmark's settings is made on these (the
+#: held-out measurement is ``busenergy evaluate --compare`` on other seeds: README).
 CASES: dict[str, str] = {
     "401s3-jan": "401:3:2026-01-19:2026-01-22",
     "401s7-jul": "401:7:2026-01-19:2026-07-15",
     "BTs8-apr": "BT:8:2026-01-19:2026-04-15",
     "CNSs7-jan": "CNS-130:7:2026-01-19:2026-01-22",
     "401s7-apr": "401:7:2026-01-19:2026-04-15",
-    # held out (the issue's evaluate --compare runs, not tuned on)
-    "held-BT": "BT:61:2026-01-19:2026-07-15:2:3:3:62",
-    "held-401": "401:5:2026-01-19:2026-04-15:2:3:3:6",
-    "held-CNS": "CNS-130:71:2026-01-19:2026-01-22:2:3:3:72",
 }
 TRAINING = ("401s3-jan", "401s7-jul", "BTs8-apr", "CNSs7-jan", "401s7-apr")
 
@@ -256,9 +254,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  {'setting':>14s} " + " ".join(f"{h:>6s}" for h in heads))
     for n, rs in total.items():
         m = {h: float(np.mean([r[h] for r in rs])) for h in heads}
-        miss = sum(
-            1 for r in rs for h in heads if h.startswith("c") and not 0.85 <= r[h] <= 0.95
-        )
+        miss = sum(1 for r in rs for h in heads if h.startswith("c") and not 0.85 <= r[h] <= 0.95)
         print(
             f"  {n:>14s} "
             + " ".join(f"{m[h]:6.2f}" if h.startswith("e") else f"{100 * m[h]:6.1f}" for h in heads)
