@@ -595,7 +595,7 @@ def replay_cmd(
             help="In a profile update the profile in use counts as at most this many trips "
             "(0: the source's plain average of the two new trips).",
         ),
-    ] = 40,  # EngineSettings.update_history_trips's default
+    ] = 14,  # EngineSettings.update_history_trips's default
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     learning: Annotated[bool, typer.Option(help="Update profiles from new trips.")] = True,
     power_sampling: PowerSamplingOpt = "instant",
@@ -739,7 +739,7 @@ def evaluate_cmd(
             help="In a profile update the profile in use counts as at most this many trips "
             "(0: the source's plain average of the two new trips).",
         ),
-    ] = 40,  # EngineSettings.update_history_trips's default
+    ] = 14,  # EngineSettings.update_history_trips's default
     projection: Annotated[str, typer.Option(help="remainder or source.")] = "remainder",
     engine: EngineOpt = "batch",
     compare: Annotated[

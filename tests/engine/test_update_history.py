@@ -14,35 +14,37 @@ from busenergy.telemetry.readers import table_from_frame
 from tests.synth import make_day, route_set
 
 
-def test_default_history_is_40_trips_everywhere():
-    """40 (before 14): chosen on bench_accuracy.py's training cases (settings.py). The
-    commands' options and the Learner default follow the setting."""
+def test_the_commands_and_the_learner_follow_the_setting():
+    """One default (14; settings.py says what 0, 4, 24, 40 and 80 gave): the commands'
+    ``--update-history-trips`` and the Learner's default are the setting's."""
     from busenergy import cli
     from busenergy.service import cli as service_cli
 
-    assert DEFAULT_UPDATE_HISTORY_TRIPS == 40
-    assert EngineSettings().update_history_trips == 40
-    assert inspect.signature(Learner).parameters["history_trips"].default == 40
+    assert DEFAULT_UPDATE_HISTORY_TRIPS == 14
+    assert EngineSettings().update_history_trips == DEFAULT_UPDATE_HISTORY_TRIPS
+    learner_default = inspect.signature(Learner).parameters["history_trips"].default
+    assert learner_default == DEFAULT_UPDATE_HISTORY_TRIPS
     for cmd in (cli.replay_cmd, cli.evaluate_cmd, service_cli.serve_cmd):
-        assert inspect.signature(cmd).parameters["history"].default == 40, cmd.__name__
+        default = inspect.signature(cmd).parameters["history"].default
+        assert default == DEFAULT_UPDATE_HISTORY_TRIPS, cmd.__name__
 
 
-def test_a_profile_of_30_trips_counts_as_30_in_the_update():
-    """With the default history a base profile of 30 trips weighs 30 in the first update
-    (with 14 it was capped at 14); an explicit shorter history still caps it."""
+def _first_update_weight(settings: EngineSettings, base_trips: int) -> float:
     day = make_day(n_trips=6, seed=8)
     routes = route_set()
     store = MemoryStore()
     build_profile(table_from_frame(day), routes, "T-A", store)
     base = store.load_profile("T-A", "base")
-    store.save_profile(dataclasses.replace(base, trip_count=30))
-    replay(table_from_frame(day), routes, store, EngineSettings())
+    store.save_profile(dataclasses.replace(base, trip_count=base_trips))
+    replay(table_from_frame(day), routes, store, settings)
     updated = store.load_profile("T-A", "updated")
     assert updated is not None
-    assert updated.provenance["previous"]["weight"] == 30.0
+    return float(updated.provenance["previous"]["weight"])
 
-    store = MemoryStore()
-    build_profile(table_from_frame(day), routes, "T-A", store)
-    store.save_profile(dataclasses.replace(store.load_profile("T-A", "base"), trip_count=30))
-    replay(table_from_frame(day), routes, store, EngineSettings(update_history_trips=14))
-    assert store.load_profile("T-A", "updated").provenance["previous"]["weight"] == 14.0
+
+def test_the_profile_in_use_counts_as_at_most_the_history():
+    """A base profile of 30 trips weighs 14 in the first update by default, 30 with a
+    history of 40, and 5 of 5 trips weighs 5."""
+    assert _first_update_weight(EngineSettings(), 30) == 14.0
+    assert _first_update_weight(EngineSettings(update_history_trips=40), 30) == 30.0
+    assert _first_update_weight(EngineSettings(), 5) == 5.0

@@ -32,15 +32,18 @@ DEFAULT_INTERVAL_HIGH_PCT: tuple[float, ...] = (
 )  # fmt: skip
 
 
-#: (issue 12) In a profile update the profile in use counts as at most this many trips.
-#: 40, before 14: on the training cases of ``benchmarks/bench_accuracy.py`` (line 401
-#: seeds 3 and 7, January -> January / July / April; BT seed 8 January -> April; CNS-130
-#: seed 7 January) the mean over cases of the forecast error fell at every point
-#: (pre-trip 5.21 -> 5.09 %, 10 % 4.49 -> 4.30, 25 % 4.26 -> 4.10, 50 % 2.96 -> 2.89,
-#: 90 % 1.20 -> 1.17); 80 gave the same (the profiles there count fewer trips), and
-#: shorter histories (the source's 0, or 4) were worse on every case: 0 gave 5.21 -> 6.3 %
-#: pre-trip on the 401 and BT cases. BT seed 8 alone is 0.0-0.08 points worse with 40.
-DEFAULT_UPDATE_HISTORY_TRIPS = 40
+#: (issue 12) In a profile update the profile in use counts as at most this many trips
+#: (our call, unchanged). Measured with ``benchmarks/bench_accuracy.py`` on its training
+#: cases (line 401 seeds 3 and 7, January -> January / July / April; BT seed 8 January ->
+#: April; CNS-130 seed 7 January; mean |forecast - final| over 24 held-out-day trips each):
+#: shorter histories are worse on every case (0, the source's: 401 seed 7 July pre-trip
+#: 5.30 -> 7.90 %, 25 % 4.55 -> 6.85 %; 4: 5.30 -> 6.38 %); longer ones (24, 40, 80) lower
+#: the mean over the cases a little (40: pre-trip 5.21 -> 5.09 %, 25 % 4.26 -> 4.10 %, 50 %
+#: 2.96 -> 2.89 %) but not on every case (BT seed 8 0.0-0.08 points worse at five of six
+#: points), and on the held-out comparisons (README) 40 was worse on line 401 (pre-trip
+#: 4.22 -> 4.56 %, 50 % 2.80 -> 2.93 %) and within 0.07 points on BT: the difference is
+#: within the trip-to-trip noise, so 14 stays.
+DEFAULT_UPDATE_HISTORY_TRIPS = 14
 
 
 @dataclass(frozen=True)
@@ -60,7 +63,7 @@ class EngineSettings:
     update_history_trips : int
         In a profile update the profile in use counts as at most this many trips, blended
         with the two new ones; 0 is the source's plain average of the two
-        (:data:`DEFAULT_UPDATE_HISTORY_TRIPS`: how 40 was chosen) [1].
+        (:data:`DEFAULT_UPDATE_HISTORY_TRIPS`: what other values gave) [1].
     mass_update_after_m : float
         The mass filter starts once the bus has travelled this far in the trip [m].
     nominal_dt_s : float

@@ -242,7 +242,7 @@ def serve_cmd(
             envvar="BUSENERGY_UPDATE_HISTORY_TRIPS",
             help="In a profile update the profile in use counts as at most this many trips.",
         ),
-    ] = 40,  # EngineSettings.update_history_trips's default
+    ] = 14,  # EngineSettings.update_history_trips's default
     learning: Annotated[
         bool,
         typer.Option(envvar="BUSENERGY_LEARNING", help="Update profiles from new trips."),
