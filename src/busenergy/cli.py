@@ -719,6 +719,21 @@ def _print_trips(trips: list[Any], total: int | None = None, limit: int = 20) ->
     _print_table(table)
 
 
+def _routes_utc_offset_h(routes: list[Any]) -> float:
+    """The routes' common ``utc_offset_h`` (routes-file key, local time minus UTC [h]).
+
+    0 when none carries one; a usage error when they disagree (name ``--utc-offset-h``).
+    """
+    offsets = {float(r.extra["utc_offset_h"]) for r in routes if "utc_offset_h" in r.extra}
+    if len(offsets) > 1:
+        listed = ", ".join(map(str, sorted(offsets)))
+        raise UsageFailure(
+            f"the routes evaluated have different utc_offset_h ({listed} h): evaluate them "
+            "separately (--route) or give --utc-offset-h"
+        )
+    return offsets.pop() if offsets else 0.0
+
+
 @app.command("evaluate")
 def evaluate_cmd(
     files: FilesArg,
@@ -771,14 +786,15 @@ def evaluate_cmd(
         ),
     ] = True,  # EngineSettings.context_profiles's default
     utc_offset_h: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--utc-offset-h",
             help="Offset of the routes' local time from UTC [h]: training and validation "
-            "days are local service days (0: UTC days; a route far from UTC, e.g. Cairns "
-            "+10, has service days that span two UTC dates).",
+            "days are local service days (a route far from UTC, e.g. Cairns +10, has "
+            "service days that span two UTC dates). Default: the routes file's "
+            "utc_offset_h when the routes evaluated agree on one, else 0 (UTC days).",
         ),
-    ] = 0.0,
+    ] = None,
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -806,6 +822,8 @@ def evaluate_cmd(
         ids = route or list(route_set.ids)
         for rid in ids:
             route_set.get(rid)
+        if utc_offset_h is None:
+            utc_offset_h = _routes_utc_offset_h([route_set.get(rid) for rid in ids])
         with _open(files) as source:
             try:
                 train, validation = split_days(

@@ -65,3 +65,53 @@ def test_the_offset_reaches_the_day_split(tmp_path, monkeypatch):
     )
     assert seen.get("utc_offset_h") == 0.0
     assert seen["days"] == ["2023-11-13", "2023-11-14"], seen["days"]
+
+
+def _with_offset(routes: Path, offsets: dict[str, float]) -> Path:
+    from dataclasses import replace
+
+    from busenergy.routes import load_routes
+
+    out = routes.with_name(f"routes_{len(set(offsets.values()))}.toml")
+    rs = load_routes(routes)
+    write_routes(
+        [replace(r, extra={**r.extra, "utc_offset_h": offsets[r.id]}) if r.id in offsets else r
+         for r in rs],
+        out,
+    )  # fmt: skip
+    return out
+
+
+def test_the_routes_file_offset_is_the_default(tmp_path, monkeypatch):
+    """Without the option the routes file's ``utc_offset_h`` splits the days; routes that
+    disagree are refused with a message that names the option; the option overrides."""
+    import busenergy.evaluate as ev
+    from busenergy.routes import load_routes
+
+    tel, routes = _files(tmp_path)
+    ids = list(load_routes(routes).ids)
+    seen: dict[str, object] = {}
+
+    def spy(table, *args, **kwargs):
+        seen.update(kwargs)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(ev, "split_days", spy)
+    runner = CliRunner()
+    local = _with_offset(routes, dict.fromkeys(ids, 10.0))
+    runner.invoke(app, ["evaluate", "--routes", str(local), "--out", str(tmp_path / "o"), str(tel)])
+    assert seen.get("utc_offset_h") == 10.0
+    seen.clear()
+    runner.invoke(
+        app,
+        ["evaluate", "--routes", str(local), "--utc-offset-h", "0", "--out",
+         str(tmp_path / "o"), str(tel)],
+    )  # fmt: skip
+    assert seen.get("utc_offset_h") == 0.0
+    seen.clear()
+    mixed = _with_offset(routes, {ids[0]: 10.0, ids[1]: 1.0})
+    res = runner.invoke(
+        app, ["evaluate", "--routes", str(mixed), "--out", str(tmp_path / "o"), str(tel)]
+    )
+    assert res.exit_code == 2 and "--utc-offset-h" in res.output + res.stderr, res.output
+    assert not seen
