@@ -580,6 +580,17 @@ def _interval_fields(path: Path | None) -> dict[str, Any]:
     return load_interval_file(path)
 
 
+#: (issue 12 point 2) ``--bellow-mass`` of replay and evaluate.
+BellowOpt = Annotated[
+    bool,
+    typer.Option(
+        "--bellow-mass/--no-bellow-mass",
+        help="Load at departure from the bellow pressures: a per-vehicle calibration learned "
+        "from past trips' mass estimates sets each trip's starting mass (per-sample engine).",
+    ),
+]
+
+
 @app.command("replay")
 def replay_cmd(
     files: FilesArg,
@@ -608,6 +619,7 @@ def replay_cmd(
             "route_id is empty or wrong, flag diversions (per-sample engine).",
         ),
     ] = False,
+    bellow_mass: BellowOpt = False,
 ) -> None:
     """Feed the samples, in time order, through the real-time engine."""
     with _errors():
@@ -635,6 +647,7 @@ def replay_cmd(
             power_sampling=power_sampling,
             **_interval_fields(interval),
             path_matching=path_matching,
+            bellow_mass=bellow_mass,
         )
         route_set = load_routes(routes)
         _check_output("--out", out_path)
@@ -770,6 +783,7 @@ def evaluate_cmd(
             "type: the route's context model from the training days; issue 12).",
         ),
     ] = True,  # EngineSettings.context_profiles's default
+    bellow_mass: BellowOpt = False,
 ) -> None:
     """The source's test scenarios on training and validation days, with a report."""
     with _errors():
@@ -806,6 +820,7 @@ def evaluate_cmd(
                 projection=projection,
                 update_history_trips=history,
                 context_profiles=context,
+                bellow_mass=bellow_mass,
                 **fields,
             )
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -884,9 +899,18 @@ def simulate_cmd(
         typer.Option(
             help="Comma-separated faults: high_rate, duplicates, "
             "gaps, nan_current, no_drivetrain, diversion, detour, no_route_id, "
-            "wrong_route_id, all."
+            "wrong_route_id, bellow_drift, bellow_stuck, bellow_dead (the rear bellow "
+            "sensor from the second day on), all."
         ),
     ] = "",
+    load_variation: Annotated[
+        float,
+        typer.Option(
+            "--load-variation",
+            help="Spread of a per-trip passenger demand factor exp(N(0, s) - s^2/2), e.g. "
+            "0.5; 0 (default): none.",
+        ),
+    ] = 0.0,
     charger: Annotated[bool, typer.Option(help="Opportunity chargers at terminals.")] = True,
     fmt: Annotated[
         str, typer.Option("--format", help="csv, parquet or csv,parquet.")
@@ -919,6 +943,7 @@ def simulate_cmd(
             formats=tuple(f.strip() for f in fmt.split(",") if f.strip()),
             console=out,
             data_dir=public_data,
+            load_variation=load_variation,
         )
 
 

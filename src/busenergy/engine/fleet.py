@@ -42,6 +42,9 @@ STEP_COLUMNS = (
 
 #: The optional column of the trip's context at departure (issue 12) [degC].
 AMBIENT_COLUMN = "ambient_temperature"
+#: The optional bellow pressure columns (issue 12 point 2), in the order of
+#: VehicleEngine.step [kPa].
+BELLOW_COLUMNS = ("bellow_front", "bellow_rear", "bellow_middle")
 
 
 class Fleet:
@@ -115,6 +118,11 @@ class Fleet:
         total = len(table.frame)
         engines = self.engines
         done = 0
+        if self.settings.bellow_mass and any(c in table.frame.columns for c in BELLOW_COLUMNS):
+            # (issue 12 point 2) the bellow columns too: a loop of its own, so that the run
+            # without them is the very same as before
+            self._feed_bellows(table, on_batch, progress, batch_samples)
+            return
         for vid, rid, t, lat, lon, hdg, v, odo, vb, ib, vd, idr, amb in iter_samples(
             table, ambient=True
         ):
@@ -122,6 +130,38 @@ class Fleet:
             if eng is None:
                 eng = self.engine(vid)
             out = eng.step(t, lat, lon, hdg, v, odo, vb, ib, vd, idr, rid, amb)
+            if out is not None and on_batch is not None:
+                batch.append(out)
+            done += 1
+            if done % batch_samples == 0:
+                if progress is not None:
+                    progress(done, total)
+                if batch and on_batch is not None:
+                    on_batch(batch)
+                    batch = []
+        if batch and on_batch is not None:
+            on_batch(batch)
+        if progress is not None:
+            progress(total, total)
+
+    def _feed_bellows(
+        self,
+        table: TelemetryTable,
+        on_batch: Callable[[list[Prediction]], None] | None,
+        progress: Callable[[int, int], None] | None,
+        batch_samples: int,
+    ) -> None:
+        """:meth:`feed` with the bellow pressures (issue 12 point 2)."""
+        batch: list[Prediction] = []
+        total = len(table.frame)
+        engines = self.engines
+        done = 0
+        for row in iter_samples(table, ambient=True, bellows=True):
+            vid, rid, t, lat, lon, hdg, v, odo, vb, ib, vd, idr, amb, bf, br, bm = row
+            eng = engines.get(vid)
+            if eng is None:
+                eng = self.engine(vid)
+            out = eng.step(t, lat, lon, hdg, v, odo, vb, ib, vd, idr, rid, amb, bf, br, bm)
             if out is not None and on_batch is not None:
                 batch.append(out)
             done += 1
@@ -167,13 +207,17 @@ class Fleet:
 
 
 def iter_samples(
-    table: TelemetryTable, chunk_rows: int = 200_000, ambient: bool = False
+    table: TelemetryTable,
+    chunk_rows: int = 200_000,
+    ambient: bool = False,
+    bellows: bool = False,
 ) -> Iterator[tuple[Any, ...]]:
     """Rows of the table as tuples (vehicle_id, route_id, *STEP_COLUMNS), in time order.
 
     Columns are turned into Python lists chunk by chunk, so the per-sample loop reads
     plain floats and memory stays bounded. With ``ambient`` each tuple ends with the
-    ``ambient_temperature`` (NaN when the table has no such column) [degC].
+    ``ambient_temperature`` (NaN when the table has no such column) [degC]; with
+    ``bellows`` (after it) the three :data:`BELLOW_COLUMNS` (NaN where absent) [kPa].
     """
     frame = table.frame
     n = len(frame)
@@ -192,4 +236,10 @@ def iter_samples(
                 )
             else:
                 cols.append([np.nan] * len(part))
+        if bellows:
+            for name in BELLOW_COLUMNS:
+                if name in part.columns:
+                    cols.append(part[name].to_numpy(dtype=np.float64, na_value=np.nan).tolist())
+                else:
+                    cols.append([np.nan] * len(part))
         yield from zip(*cols, strict=True)

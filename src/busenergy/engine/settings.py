@@ -228,6 +228,24 @@ class EngineSettings:
         (issue 12 point 8) Candidate routes sharing the departure are compared over at most
         this much of the trip; when several still fit (their paths have not split), the
         trip keeps the first (scheduled) one, flagged ``route_ambiguous`` [m].
+    bellow_mass : bool
+        (issue 12 point 2, MR-7) The load at departure from the bellow pressures
+        (``bellow_front``/``rear``/``middle``; :mod:`busenergy.estimators.bellows`): the
+        pressure over the last ``bellow_window_s`` before departure, turned into a mass
+        with the vehicle's calibration (learned from its past trips' final drive-train
+        mass estimates, once it has ``bellow_min_trips`` of them), is a second measurement
+        of the mass filter at departure (``kalman.measure`` against the prior, whose
+        variance is the spread of the vehicle's past trip masses): the trip's starting
+        mass, so its pre-trip estimate, follows the load. A trip whose bellow signal is
+        unusable is flagged ``bellows_unusable``, a drift found (and the trips while the
+        calibration is learned again) ``bellow_drift``; both are left to the prior.
+        Telemetry without bellow columns runs exactly as with it off. Per-sample engine
+        only: the batch path falls back to it (notice). Off by default (see README
+        "Load at departure: the bellows").
+    bellow_window_s : float
+        (issue 12 point 2) Length of the departure window the pressure is taken over [s].
+    bellow_min_trips : int
+        (issue 12 point 2) Trips a vehicle's calibration needs before it is used [1].
     """
 
     estimator: str = "kalman"
@@ -281,6 +299,9 @@ class EngineSettings:
     diversion_max_m: float = 5000.0
     diversion_max_s: float = 1200.0
     recognise_within_m: float = 3000.0
+    bellow_mass: bool = False
+    bellow_window_s: float = 20.0
+    bellow_min_trips: int = 8
 
     def __post_init__(self) -> None:
         for name in ("interval_low_pct", "interval_high_pct"):
@@ -395,6 +416,20 @@ class EngineSettings:
             raise InputError(
                 f"engine setting path_on_m ({self.path_on_m}) must not exceed path_off_m "
                 f"({self.path_off_m})"
+            )
+        if not isinstance(self.bellow_mass, bool):
+            raise InputError(
+                f"engine setting bellow_mass must be true or false, got {self.bellow_mass!r}"
+            )
+        if not (math.isfinite(self.bellow_window_s) and 1.0 <= self.bellow_window_s <= 600.0):
+            raise InputError(
+                f"engine setting bellow_window_s must be within 1..600 s, got "
+                f"{self.bellow_window_s}"
+            )
+        if not (isinstance(self.bellow_min_trips, int) and 3 <= self.bellow_min_trips <= 60):
+            raise InputError(
+                f"engine setting bellow_min_trips must be an int within 3..60, got "
+                f"{self.bellow_min_trips!r}"
             )
         if self.max_gap_s < self.gap_s:
             raise InputError("max_gap_s must be >= gap_s")

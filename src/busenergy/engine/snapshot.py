@@ -75,7 +75,15 @@ MAGIC = b"BESN"
 #: issue 12 points 4-5; the running trip's path matching state ``paths``, its trackers and
 #: candidate routes, issue 12 point 8; the running trip's interval tables and the
 #: projections at the points it reached, ``int_lo`` ... ``int_next``, issue 12 point 6).
-FORMAT_VERSION = 4
+#: 5: the engine's bellow calibration ``bellows`` and departure window ``bellow_window``,
+#: the running trip's departure pressure ``bellow``, issue 12 point 2; version 4 snapshots
+#: are read too (they had no bellows: the defaults).
+FORMAT_VERSION = 5
+#: Older format versions this module still reads.
+READABLE_VERSIONS = (4, 5)
+#: EngineSettings fields newer than format version 4: left out of the settings digest at
+#: their default values, so a version 4 snapshot restores with today's default settings.
+_NEWER_SETTINGS = ("bellow_mass", "bellow_window_s", "bellow_min_trips")
 #: Flag bit: the body is zlib-compressed.
 FLAG_ZLIB = 1
 _PREFIX = struct.Struct("<4sHHII")
@@ -164,7 +172,12 @@ def settings_digest(settings: EngineSettings) -> str:
     hit = _settings_digests.get(id(settings))
     if hit is not None and hit[0] is settings:
         return hit[1]
-    text = json.dumps(settings.to_dict(), sort_keys=True)
+    data = settings.to_dict()
+    defaults = EngineSettings()
+    for name in _NEWER_SETTINGS:
+        if data[name] == getattr(defaults, name):
+            del data[name]
+    text = json.dumps(data, sort_keys=True)
     digest = hashlib.sha256(text.encode()).hexdigest()[:32]
     if len(_settings_digests) >= 256:
         _settings_digests.clear()
@@ -326,7 +339,7 @@ def _open(data: bytes) -> tuple[dict[str, Any], dict[str, array[float]]]:
             "not an engine snapshot (no 'BESN' magic); pass the bytes snapshot_engine wrote"
         )
     _, version, flags, length, crc = _PREFIX.unpack_from(data)
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise SnapshotError(
             f"engine snapshot of format version {version}; this busenergy reads version "
             f"{FORMAT_VERSION}: restore it with the busenergy that wrote it, or start the "
@@ -359,6 +372,7 @@ def _open(data: bytes) -> tuple[dict[str, Any], dict[str, array[float]]]:
             pos += size
         if pos != len(body):
             raise ValueError(f"{len(body) - pos} bytes after the last blob")
+        header["format_version"] = int(version)
     except (ValueError, KeyError, TypeError, OverflowError, struct.error, zlib.error) as exc:
         raise SnapshotError(f"engine snapshot malformed ({exc}); it cannot be restored") from None
     return header, blobs
@@ -381,7 +395,7 @@ def snapshot_info(data: bytes) -> SnapshotInfo:
         )
         trip = header["trip"]
         return SnapshotInfo(
-            format_version=FORMAT_VERSION,
+            format_version=int(header["format_version"]),
             vehicle_id=str(header["engine"]["vehicle_id"]),
             time_s=float(cleaner["time_s"]),
             samples=samples,
@@ -501,7 +515,12 @@ def _restore(
     engine = VehicleEngine(
         str(est["vehicle_id"]), routes, profiles, learner, settings, has_drivetrain, on_record
     )
-    _expect_keys("engine", est, engine.get_state())
+    fresh = engine.get_state()
+    old = int(header.get("format_version", FORMAT_VERSION)) < 5
+    if old:
+        # (issue 12 point 2) version 4 knew no bellows: the engine's defaults
+        est = dict(est, bellows=fresh["bellows"], bellow_window=fresh["bellow_window"])
+    _expect_keys("engine", est, fresh)
     expected = engine.cleaner.get_state()
     del expected["dts"]  # a blob of its own
     cleaner = _expect_keys("cleaner", header["cleaner"], expected)
@@ -524,6 +543,8 @@ def _restore(
             "ran with; restore with the same routes file"
         )
     if ts is not None:
+        if old:
+            ts = dict(ts, bellow=None)
         trip = _restore_trip(
             ts, blobs, header["profile_tables"], trip_route, profiles, profile_source
         )

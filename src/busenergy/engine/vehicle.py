@@ -22,11 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from busenergy.engine import bellows as eb
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
 from busenergy.engine.context import NEUTRAL, start_prior
 from busenergy.engine.interval import trip_errors_pct
 from busenergy.engine.learning import (
+    ALREADY_STORED,
     ActiveProfile,
     Learner,
     RouteProfiles,
@@ -36,6 +38,7 @@ from busenergy.engine.learning import (
 from busenergy.engine.settings import EngineSettings
 from busenergy.engine.split import CHARGING, battery_only_aux_j
 from busenergy.estimators import get_estimator
+from busenergy.estimators.bellows import TripPressure
 from busenergy.profiles import ProfileLookup, TripRecord
 from busenergy.records import Prediction, Sample, TripSummary
 from busenergy.routes import paths as rp
@@ -226,6 +229,9 @@ class _Trip:
         "pending_paths",
         "mass_on",
         "mass_p_on",
+        "bellow_tp",
+        "bellow_axles",
+        "bellow_kg",
     )
 
     def __init__(
@@ -274,6 +280,11 @@ class _Trip:
         self.candidates: list[tuple[Route, rp.PathTracker]] = []
         self.path_scale = 1.0
         self.pending_paths: dict[str, Any] | None = None
+        # (issue 12 point 2) the departure window's bellow pressure (None: bellow_mass off
+        # or no window), the axles it summed over and the mass it gave (NaN: none) [kg]
+        self.bellow_tp: TripPressure | None = None
+        self.bellow_axles = 0
+        self.bellow_kg = math.nan
         self.reanchor(anchor, mass, gain)
         if lookup is not None:
             self.psi_tab = lookup.psi_drive_kwh_kg
@@ -400,7 +411,15 @@ class _Trip:
             "pace0": self.pace0,
             "ambient_c": self.ambient_c,
             "paths": self._paths_state(),
+            "bellow": self._bellow_state(),
         }
+
+    def _bellow_state(self) -> list[Any] | None:
+        """(issue 12 point 2) The departure window's pressure, problems, axles and mass."""
+        tp = self.bellow_tp
+        if tp is None:
+            return None
+        return [tp.pressure_kpa, list(tp.problems), self.bellow_axles, self.bellow_kg]
 
     def _paths_state(self) -> dict[str, Any] | None:
         """(issue 12 point 8) The path state, None without path matching."""
@@ -484,6 +503,17 @@ class _Trip:
         # (issue 12 point 8) the engine rebuilds the trackers from its paths
         paths = state["paths"]
         self.pending_paths = None if paths is None else dict(paths)
+        bellow = state["bellow"]
+        if bellow is None:
+            self.bellow_tp = None
+            self.bellow_axles = 0
+            self.bellow_kg = math.nan
+        else:
+            self.bellow_tp = TripPressure(
+                float(bellow[0]), tuple(str(x) for x in bellow[1])
+            )
+            self.bellow_axles = int(bellow[2])
+            self.bellow_kg = float(bellow[3])
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -578,6 +608,18 @@ class VehicleEngine:
         self._paths: dict[str, rp.RoutePath] = paths_of(routes) if self._path_on else {}
         #: What the vehicle's last complete trip said (issue 12: the next trip's prior).
         self.recent = prior.UNKNOWN
+        # (issue 12 point 2) bellow pressures of the last bellow_window_s before departure
+        # (a ring of float64, written while no trip runs) and the vehicle's calibration
+        # (loaded from the store on the first departure; None: not loaded yet)
+        self._bellow_on = settings.bellow_mass and has_drivetrain
+        n_w = max(2, int(round(settings.bellow_window_s / settings.nominal_dt_s)))
+        self._bw_n = n_w if self._bellow_on else 1
+        self._bw_f = array("d", [math.nan] * self._bw_n)
+        self._bw_r = array("d", [math.nan] * self._bw_n)
+        self._bw_m = array("d", [math.nan] * self._bw_n)
+        self._bw_i = 0
+        self._bellow_params = eb.params_for(settings.bellow_min_trips, n_w)
+        self.bellows: eb.BellowState | None = None
         self._scheduled = "\0"  # no route_id seen yet
         self.trip: _Trip | None = None
         self.completed: list[TripSummary] = []
@@ -601,6 +643,9 @@ class VehicleEngine:
         drive_current_a: float,
         route_id: str = "",
         ambient_c: float = math.nan,
+        bellow_front_kpa: float = math.nan,
+        bellow_rear_kpa: float = math.nan,
+        bellow_middle_kpa: float = math.nan,
     ) -> Prediction | None:
         """Take one raw sample; return a prediction while a trip is estimated.
 
@@ -608,7 +653,9 @@ class VehicleEngine:
         per-sample path takes plain floats, :meth:`step_sample` takes a
         :class:`~busenergy.records.Sample`. ``ambient_c`` (``ambient_temperature``
         [degC], optional) is kept as the vehicle's last known value when finite: the
-        trip's context at departure (issue 12).
+        trip's context at departure (issue 12). The bellow pressures [kPa] (optional)
+        are read only with ``bellow_mass`` on, while no trip runs: the departure window
+        (issue 12 point 2).
         """
         if ambient_c == ambient_c:
             self.ambient_c = ambient_c
@@ -629,6 +676,13 @@ class VehicleEngine:
         if route_id != self._scheduled:
             self._schedule(route_id)
         trip = self.trip
+        if trip is None and self._bellow_on:
+            i = self._bw_i
+            self._bw_f[i] = bellow_front_kpa
+            self._bw_r[i] = bellow_rear_kpa
+            self._bw_m[i] = bellow_middle_kpa
+            i += 1
+            self._bw_i = 0 if i >= self._bw_n else i
         if trip is not None and cl.gap_s > 0.0:
             if self._bridge_gap(trip):
                 return None
@@ -1041,6 +1095,9 @@ class VehicleEngine:
             sample.drive_current,
             sample.route_id,
             sample.ambient_temperature,
+            sample.bellow_front,
+            sample.bellow_rear,
+            sample.bellow_middle,
         )
 
     # ------------------------------------------------------------------ rare events
@@ -1316,6 +1373,11 @@ class VehicleEngine:
             if self.learner is not None
             else f"{route.id}:{self.vehicle_id}:{anchor[0]:.1f}"
         )
+        mass0 = start.mass_kg
+        window: tuple[TripPressure, int, float, str] | None = None
+        if self._bellow_on and active is not None:
+            window = self._bellow_departure(mass0)
+            mass0 = window[2]
         trip = _Trip(
             route,
             trip_id,
@@ -1323,9 +1385,16 @@ class VehicleEngine:
             lookup,
             anchor,
             normative,
-            (start.mass_kg, start.mass_p),
+            (mass0, start.mass_p),
             (start.aux_gain, start.aux_gain_p),
         )
+        if window is not None:
+            trip.bellow_tp = window[0]
+            trip.bellow_axles = window[1]
+            if window[3]:
+                trip.flags.add(window[3])
+            if mass0 != start.mass_kg:
+                trip.bellow_kg = mass0
         trip.mass_ref_kg = reference_kg
         trip.pace0 = ctx.pace_factor
         trip.ambient_c = self.ambient_c
@@ -1359,6 +1428,49 @@ class VehicleEngine:
                 self.detector.set_limits(s.unprofiled_max_distance_m, s.unprofiled_max_duration_s)
         self.detector.begin(anchor[0], anchor[1])
         self.trip = trip
+
+    # ------------------------------------------------------------------ bellows (12.2)
+    def _vehicle_bellows(self) -> eb.BellowState:
+        st = self.bellows
+        if st is None:
+            st = eb.BellowState()
+            load = getattr(self.profiles.store, "load_bellow_state", None)
+            text = load(self.vehicle_id) if load is not None else None
+            if text is not None:
+                try:
+                    st = eb.BellowState.from_json(text, self._bellow_params)
+                except ValueError as exc:
+                    self.profiles.problems.append(
+                        f"bellow calibration of vehicle {self.vehicle_id!r} refused, it is "
+                        f"learned again from new trips: the stored state is corrupt ({exc})"
+                    )
+            self.bellows = st
+        return st
+
+    def _bellow_departure(self, prior_kg: float) -> tuple[TripPressure, int, float, str]:
+        """The departure window's pressure, axles, the trip's starting mass and a flag."""
+        i = self._bw_i
+        f = self._bw_f[i:] + self._bw_f[:i]
+        r = self._bw_r[i:] + self._bw_r[:i]
+        m = self._bw_m[i:] + self._bw_m[:i]
+        tp, axles = eb.departure_pressure(f, r, m, self._bellow_params)
+        st = self._vehicle_bellows()
+        mass, _z, flag = eb.departure_mass(st, tp, axles, prior_kg, self._bellow_params)
+        return tp, axles, mass, flag
+
+    def _bellow_learn(self, trip: _Trip, status: str) -> eb.BellowState | None:
+        """The calibration after this trip (not committed yet; None: unchanged); flags
+        the trip ``bellow_drift`` when its pair found a drift."""
+        tp = trip.bellow_tp
+        if tp is None or status != "complete" or trip.lookup is None:
+            return None
+        if trip.flags & {CHARGING, "diverted", "restarted"}:
+            return None
+        st = self._vehicle_bellows()
+        new, drift = eb.after_trip(st, tp, trip.bellow_axles, trip.mass_kg, self._bellow_params)
+        if drift:
+            trip.flags.add(eb.DRIFT)
+        return None if new is st else new
 
     def _bridge_gap(self, trip: _Trip) -> bool:
         """A gap inside a trip: estimate its energy from the model, flag; True = abandoned."""
@@ -1406,6 +1518,7 @@ class VehicleEngine:
             trip.flags.add(CHARGING)
         # the end point is always the recorder's last point (exact totals)
         trip.record(t1 - trip.t0, d1 - trip.d0, ed, eb - ed)
+        bellows = self._bellow_learn(trip, status) if trip.bellow_tp is not None else None
         summary = TripSummary(
             vehicle_id=self.vehicle_id,
             route_id=trip.route.id,
@@ -1434,6 +1547,12 @@ class VehicleEngine:
         if self.learner is not None:
             summary = self.learner.trip_finished(summary, record)
             mass_kg, gain = self.learner.recent_estimates(summary)
+        if bellows is not None and ALREADY_STORED not in summary.flags.split(";"):
+            # (issue 12 point 2) data seen again teaches the calibration nothing twice
+            self.bellows = bellows
+            save = getattr(self.profiles.store, "save_bellow_state", None)
+            if save is not None:
+                save(self.vehicle_id, bellows.to_json())
         if learn_interval(summary):
             errors = trip_errors_pct(measured, trip.normative_kwh, trip.int_pts)
             if errors is not None:
@@ -1500,6 +1619,8 @@ class VehicleEngine:
             "drive_theta0": self._drive_theta0,
             "recent": self.recent.to_list(),
             "ambient_c": self.ambient_c,
+            "bellows": None if self.bellows is None else self.bellows.to_json(),
+            "bellow_window": [list(self._bw_f), list(self._bw_r), list(self._bw_m), self._bw_i],
         }
 
     def set_state(
@@ -1519,6 +1640,21 @@ class VehicleEngine:
         self._drive_theta0 = None if theta0 is None else float(theta0)
         self.recent = prior.RecentState.from_list([float(x) for x in state["recent"]])
         self.ambient_c = float(state["ambient_c"])
+        # (issue 12 point 2) the calibration (None: loaded from the store when needed) and
+        # the departure window
+        text = state["bellows"]
+        self.bellows = (
+            None if text is None else eb.BellowState.from_json(str(text), self._bellow_params)
+        )
+        wf, wr, wm, wi = state["bellow_window"]
+        if not (len(wf) == len(wr) == len(wm) == self._bw_n and 0 <= int(wi) < self._bw_n):
+            raise ValueError(
+                f"the bellow window holds {self._bw_n} samples per axle for these settings"
+            )
+        self._bw_f = array("d", [float(x) for x in wf])
+        self._bw_r = array("d", [float(x) for x in wr])
+        self._bw_m = array("d", [float(x) for x in wm])
+        self._bw_i = int(wi)
         if trip is not None and trip.pending_paths is not None:
             self._restore_paths(trip, trip.pending_paths)
             trip.pending_paths = None

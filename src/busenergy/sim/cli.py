@@ -133,6 +133,10 @@ FAULT_PRESETS: dict[str, dict[str, Any]] = {
     "detour": {"detour_trips": 1},
     "no_route_id": {"blank_route_ids": True},
     "wrong_route_id": {"wrong_route_ids": True},
+    # (issue 12 point 2) the rear bellow sensor from the second day on (day 1)
+    "bellow_drift": {"bellow_drift_kpa_per_day": 60.0, "bellow_fault_day": 1},
+    "bellow_stuck": {"bellow_stuck": True, "bellow_fault_day": 1},
+    "bellow_dead": {"bellow_dead": True, "bellow_fault_day": 1},
 }
 
 OUTPUT_FORMATS = ("csv", "parquet")
@@ -313,6 +317,7 @@ def run_simulate(
     formats: tuple[str, ...],
     console: Any,
     data_dir: str | Path | None = None,
+    load_variation: float = 0.0,
 ) -> SimulateSummary:
     """Simulate the named route pairs and write everything into ``out_dir``.
 
@@ -345,6 +350,9 @@ def run_simulate(
         Where the summary is printed.
     data_dir : path, optional
         Public data folder to build BT and CNS-130 from (default: the packaged routes).
+    load_variation : float
+        (issue 12 point 2) Spread of the per-trip demand factor
+        (:attr:`FleetConfig.load_variation`; 0: none) [1].
 
     Raises
     ------
@@ -384,6 +392,7 @@ def run_simulate(
             utc_offset_h=pair.utc_offset_h,
             weather=pair.weather(seed),
             vehicle_prefix="bus-" if len(pairs) == 1 else f"{pair.name}-bus-",
+            load_variation=load_variation,
         )
         with rich_progress(f"simulating {pair.name}: {buses} buses x {days} days") as cb:
             parts.append(simulate_fleet(cfg, progress=cb))

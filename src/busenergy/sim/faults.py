@@ -51,6 +51,18 @@ class FaultConfig:
     wrong_route_ids : bool
         (issue 12 point 8) Every row names another route of the fleet than the one driven
         (the next in the fleet's order); ignored with ``blank_route_ids``.
+    bellow_drift_kpa_per_day : float
+        (issue 12 point 2) From day ``bellow_fault_day`` on, the rear bellow sensor reads
+        high by this much per day since that day's first sample (a drifting sensor) [kPa/d].
+    bellow_stuck : bool
+        (issue 12 point 2) From day ``bellow_fault_day`` on, the rear bellow sensor holds
+        the value of each day's first sample (a stuck sensor).
+    bellow_dead : bool
+        (issue 12 point 2) From day ``bellow_fault_day`` on, the rear bellow sensor sends
+        nothing (NaN).
+    bellow_fault_day : int
+        (issue 12 point 2) First day (0-based) of the bellow faults [1]. Of several
+        bellow faults the first of dead, stuck, drift is the one simulated.
     """
 
     hz20_stretches: int = 0
@@ -65,6 +77,10 @@ class FaultConfig:
     detour_trips: int = 0
     blank_route_ids: bool = False
     wrong_route_ids: bool = False
+    bellow_drift_kpa_per_day: float = 0.0
+    bellow_stuck: bool = False
+    bellow_dead: bool = False
+    bellow_fault_day: int = 0
 
     def __post_init__(self) -> None:
         for name in (
@@ -73,6 +89,7 @@ class FaultConfig:
             "nan_current_runs",
             "diverted_trips",
             "detour_trips",
+            "bellow_fault_day",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 1000):
@@ -80,7 +97,15 @@ class FaultConfig:
         for name in ("hz20_duration_s", "time_gap_s", "nan_current_s"):
             if not (0 < getattr(self, name) <= 3600):
                 raise SimulationError(f"FaultConfig: {name} must be in (0, 3600] s")
-        for name in ("blank_route_ids", "wrong_route_ids", "drop_drive_columns"):
+        if not (-1000.0 <= self.bellow_drift_kpa_per_day <= 1000.0):
+            raise SimulationError("FaultConfig: bellow_drift_kpa_per_day must be in -1000..1000")
+        for name in (
+            "blank_route_ids",
+            "wrong_route_ids",
+            "drop_drive_columns",
+            "bellow_stuck",
+            "bellow_dead",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise SimulationError(f"FaultConfig: {name} must be true or false")
         if not (0.0 <= self.duplicate_fraction <= 0.5):
@@ -108,16 +133,50 @@ def _runs(n: int, k: int, length: int, rng: np.random.Generator) -> list[tuple[i
     return [(int(s), int(s) + length) for s in starts]
 
 
+def bellow_fault_kind(faults: FaultConfig, day: int) -> str:
+    """(issue 12 point 2) ``drift``, ``stuck``, ``dead`` or ``""`` for a bus day."""
+    if day < faults.bellow_fault_day:
+        return ""
+    if faults.bellow_dead:
+        return "dead"
+    if faults.bellow_stuck:
+        return "stuck"
+    if faults.bellow_drift_kpa_per_day != 0.0:
+        return "drift"
+    return ""
+
+
+def bellow_offset_kpa(faults: FaultConfig, day: int, t_s: npt.ArrayLike) -> npt.NDArray[Any]:
+    """(issue 12 point 2) The drifting rear sensor's offset per sample of a bus day [kPa]."""
+    t = np.asarray(t_s, dtype=float)
+    if bellow_fault_kind(faults, day) != "drift" or not len(t):
+        return np.zeros(t.shape)
+    days = (day - faults.bellow_fault_day) + (t - t[0]) / 86400.0
+    return np.asarray(faults.bellow_drift_kpa_per_day * days, dtype=float)
+
+
 def apply_faults(
-    cols: Columns, faults: FaultConfig, dt_s: float, rng: np.random.Generator
+    cols: Columns, faults: FaultConfig, dt_s: float, rng: np.random.Generator, day: int = 0
 ) -> Columns:
-    """Apply the row and column faults of ``faults`` to one bus day's columns.
+    """Apply the row and column faults of ``faults`` to one bus day's columns (``day``: its
+    index, for the bellow faults that start on a day).
 
     ``cols`` must hold ``time`` and the power-consistent pairs; interpolated 20 Hz rows keep
     V * I == P by interpolating P and V and dividing.
     """
     out = {k: np.asarray(v) for k, v in cols.items()}
     n = len(out["time"])
+    # (issue 12 point 2) the rear bellow sensor (no randomness drawn: the other faults stay)
+    kind = bellow_fault_kind(faults, day)
+    if kind and "bellow_rear" in out:
+        rear = out["bellow_rear"].astype(float)
+        if kind == "drift":
+            rear = rear + bellow_offset_kpa(faults, day, out["time"])
+        elif kind == "stuck":
+            rear = np.full_like(rear, rear[0])
+        else:
+            rear = np.full_like(rear, np.nan)
+        out["bellow_rear"] = rear
     # NaN battery current runs
     for a, b in _runs(n, faults.nan_current_runs, int(round(faults.nan_current_s / dt_s)), rng):
         cur = out["battery_current"].astype(float)

@@ -23,7 +23,12 @@ from busenergy.errors import SimulationError
 from busenergy.sim.auxiliaries import AuxInputs, AuxTrace, simulate_aux
 from busenergy.sim.battery import BatteryTrace, simulate_battery
 from busenergy.sim.driver import DriverProfile, draw_driver
-from busenergy.sim.faults import FaultConfig, apply_faults
+from busenergy.sim.faults import (
+    FaultConfig,
+    apply_faults,
+    bellow_fault_kind,
+    bellow_offset_kpa,
+)
 from busenergy.sim.people import PASSENGER_MASS_KG, bellow_pressures_kpa
 from busenergy.sim.people import mass_kg as _mass_kg
 from busenergy.sim.physics import DrivePower, drive_power
@@ -76,6 +81,10 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "driver_aggressiveness",
     "diverted",
     "detour_m",
+    "departure_mass_kg",
+    "load_factor",
+    "bellow_fault",
+    "bellow_offset_kpa",
 )
 #: Decimals per column when writing CSV (the frame keeps full precision).
 CSV_DECIMALS = COLUMN_CSV_DECIMALS
@@ -123,6 +132,10 @@ class FleetConfig:
         Default: ``WeatherModel(seed)`` (Eindhoven-like).
     vehicle_prefix : str
         Vehicle ids are ``f"{vehicle_prefix}{i:03d}"``.
+    load_variation : float
+        (issue 12 point 2) Spread of a per-trip demand factor: each trip's boarding (at
+        the start terminal and the stops) is scaled by ``exp(N(0, s) - s^2 / 2)`` (mean 1);
+        0 (default): no factor, the same days as before [1].
     """
 
     routes: tuple[RouteGeometry, ...]
@@ -142,6 +155,7 @@ class FleetConfig:
     utc_offset_h: float = 1.0
     weather: WeatherModel | None = None
     vehicle_prefix: str = "bus-"
+    load_variation: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "routes", tuple(self.routes))
@@ -162,6 +176,10 @@ class FleetConfig:
             raise SimulationError(
                 f"FleetConfig: start_date {self.start_date!r} is not an ISO date (YYYY-MM-DD)"
             ) from None
+        if not (0.0 <= self.load_variation <= 2.0):
+            raise SimulationError(
+                f"FleetConfig: load_variation={self.load_variation} must be within 0..2"
+            )
         if not (0.0 <= self.first_departure_h < 24.0):
             raise SimulationError("FleetConfig: first_departure_h must be in [0, 24)")
         get_bus_type(self.bus_type)
@@ -349,6 +367,15 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
             sorted((int(k), float(r_plan.uniform(0.3, 0.55))) for k in pick)
         )
     start_s = cfg.first_departure_h * 3600.0 + bus_index * cfg.headway_s
+    # (issue 12 point 2) per-trip demand factors from a stream of their own (drawn only
+    # when asked for: without them the day is the same as before)
+    factors: tuple[float, ...] = ()
+    if cfg.load_variation > 0.0:
+        r_load = np.random.default_rng(ss.spawn(1)[0])
+        s = cfg.load_variation
+        factors = tuple(
+            float(x) for x in np.exp(r_load.normal(-0.5 * s * s, s, size=len(trips)))
+        )
     plan = DayPlan(
         trips=trips,
         depot_lat=depot[0],
@@ -357,6 +384,7 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
         diverted=diverted,
         charger=cfg.charger_at_terminals,
         detours=detours,
+        load_factors=factors,
     )
     tl = build_day(bus, plan, driver, r_day, cfg.dt_s)
     t = np.asarray(
@@ -377,6 +405,7 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
     dt = cfg.dt_s
     rows = []
     date = str(np.datetime64(cfg.start_date, "D") + np.timedelta64(day, "D"))
+    bellow_fault, bellow_offset = bellow_fault_truth(cfg.faults, day, t, tl)
     for tr in tl.trips:
         a, b = tr.start_index, tr.end_index
         rows.append(
@@ -400,6 +429,10 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
                 "driver_aggressiveness": driver.aggressiveness,
                 "diverted": tr.diverted,
                 "detour_m": tr.detour_m,
+                "departure_mass_kg": float(en.mass_kg[a]),
+                "load_factor": factors[tr.trip_index] if factors else 1.0,
+                "bellow_fault": bellow_fault,
+                "bellow_offset_kpa": float(bellow_offset[a]) if bellow_fault else 0.0,
             }
         )
     # sensors
@@ -445,8 +478,21 @@ def simulate_bus_day(cfg: FleetConfig, bus_index: int, day: int) -> BusDay:
         "soc": soc,
     }
     if cfg.faults.any:
-        cols = apply_faults(cols, cfg.faults, dt, r_fault)
+        cols = apply_faults(cols, cfg.faults, dt, r_fault, day=day)
     return BusDay(columns=cols, truth=rows, timeline=tl, energy=en, time_s=t, driver=driver)
+
+
+def bellow_fault_truth(
+    faults: FaultConfig, day: int, t: FloatArray, tl: Timeline
+) -> tuple[str, FloatArray]:
+    """(issue 12 point 2) The rear bellow sensor's fault on this day (``""``, ``drift``,
+    ``stuck`` or ``dead``) and its offset from the true pressure per sample (drift; NaN
+    for a dead sensor, 0 otherwise) [kPa]."""
+    kind = bellow_fault_kind(faults, day)
+    off = bellow_offset_kpa(faults, day, t) if kind == "drift" else np.zeros(tl.n)
+    if kind == "dead":
+        off = np.full(tl.n, np.nan)
+    return kind, off
 
 
 def cfg_route_index(cfg: FleetConfig, route_id: str) -> int:

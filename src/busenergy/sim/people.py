@@ -54,14 +54,16 @@ def stop_flows(
     rng: np.random.Generator,
     base_boarding: float = 2.0,
     onboard_start: int = 0,
+    demand_scale: float = 1.0,
 ) -> StopFlows:
     """Draw boarding/alighting for the stops of one trip.
 
     Boarding at stop i is Poisson(base * demand(hour)) (none at the last stop), limited by
     the free capacity; each passenger on board alights at stop i with probability
     1/(stops left) - 1/4 of a uniform trip length - and everybody alights at the last stop.
+    ``demand_scale`` multiplies the demand (issue 12 point 2: the trip's load variation).
     """
-    lam = base_boarding * float(demand_factor(hour))
+    lam = base_boarding * float(demand_factor(hour)) * demand_scale
     board = np.zeros(n_stops, dtype=np.int64)
     alight = np.zeros(n_stops, dtype=np.int64)
     after = np.zeros(n_stops, dtype=np.int64)

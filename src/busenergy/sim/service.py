@@ -330,6 +330,8 @@ class DayPlan:
     charger : True when the terminals have chargers.
     detours : (issue 12 point 8) (trip index, share of the route's length where it leaves
         the route) of the trips that take a detour and come back.
+    load_factors : (issue 12 point 2) Demand factor of each trip (boarding at the start
+        terminal and at the stops); empty: 1 for every trip.
     """
 
     trips: tuple[RouteGeometry, ...]
@@ -340,6 +342,7 @@ class DayPlan:
     charger: bool = False
     layover_s: tuple[float, float] = (360.0, 720.0)
     detours: tuple[tuple[int, float], ...] = ()
+    load_factors: tuple[float, ...] = ()
 
 
 def _far(a_lat: float, a_lon: float, b_lat: float, b_lon: float) -> bool:
@@ -358,11 +361,12 @@ def _trip_piece(
     boarding0: int,
     flows_rest: list[int],
     diverted: bool,
+    demand_scale: float = 1.0,
 ) -> tuple[int, int]:
     """Append a trip; returns (n samples, passengers on arrival)."""
     stops = geometry.stops
     n_st = len(stops)
-    flows = stop_flows(n_st, hour, bus.capacity_passengers, rng)
+    flows = stop_flows(n_st, hour, bus.capacity_passengers, rng, demand_scale=demand_scale)
     onboard = boarding0
     served: list[tuple[float, float, int, int, bool]] = []  # pos, dwell, board, alight, kneel
     pax_after: list[int] = []
@@ -484,9 +488,12 @@ def build_day(
             deadhead(trip, "deadhead")
         # layover at the start terminal: route id of the coming trip, boarding at the end
         lay = float(rng.uniform(*plan.layover_s)) if k else 480.0
+        scale = plan.load_factors[k] if k < len(plan.load_factors) else 1.0
         board0 = int(
             min(
-                stop_flows(2, clock_h(), bus.capacity_passengers, rng).boarding[0] * 1.5,
+                stop_flows(2, clock_h(), bus.capacity_passengers, rng, demand_scale=scale)
+                .boarding[0]
+                * 1.5,
                 bus.capacity_passengers,
             )
         )
@@ -508,7 +515,7 @@ def build_day(
             geom = detour_geometry(trip, detour_m)
         i0 = b.n
         _n, onboard = _trip_piece(
-            b, bus, geom, trip.route_id, clock_h(), driver, rng, board0, [], diverted
+            b, bus, geom, trip.route_id, clock_h(), driver, rng, board0, [], diverted, scale
         )
         b.trips.append(TripRecord(k, trip.route_id, i0, b.n, diverted, detour_m))
         # arrival: alighting at the last stop, still scheduled on this route

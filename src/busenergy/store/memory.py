@@ -27,6 +27,15 @@ class MemoryStore:
     def save_interval_state(self, route_id: str, state: str) -> None:
         self.interval_states[route_id] = state
 
+    #: (issue 12 point 2) vehicle -> bellow calibration (JSON text)
+    bellow_states: dict[str, str] = field(default_factory=dict)
+
+    def load_bellow_state(self, vehicle_id: str) -> str | None:
+        return self.bellow_states.get(vehicle_id)
+
+    def save_bellow_state(self, vehicle_id: str, state: str) -> None:
+        self.bellow_states[vehicle_id] = state
+
     def load_profile(self, route_id: str, kind: str) -> RouteProfile | None:
         return self.profiles.get((route_id, kind))
 

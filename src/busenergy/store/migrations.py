@@ -157,12 +157,26 @@ def _v4_interval_states(conn: sa.Connection) -> None:
     md.create_all(conn)
 
 
+def _v5_bellow_states(conn: sa.Connection) -> None:
+    """Version 5: per vehicle, the bellow calibration (issue 12 point 2; frozen DDL)."""
+    md = sa.MetaData()
+    sa.Table(
+        "bellow_states",
+        md,
+        sa.Column("vehicle_id", sa.String(200), primary_key=True),
+        sa.Column("state", sa.Text, nullable=False),
+        sa.Column("updated_at", sa.DateTime(timezone=True), nullable=False),
+    )
+    md.create_all(conn)
+
+
 #: Every migration, in order; ``len(MIGRATIONS)`` is the code's schema version.
 MIGRATIONS: tuple[Migration, ...] = (
     _v1_initial,
     _v2_trip_accounting,
     _v3_trip_identity,
     _v4_interval_states,
+    _v5_bellow_states,
 )
 
 if len(MIGRATIONS) != schema.SCHEMA_VERSION:  # pragma: no cover - guards a code edit

@@ -30,6 +30,11 @@ Tables
     of its last trips' forecast errors by progress and the adaptive coverage levels, as
     JSON text with a SHA-256 of its body
     (:meth:`busenergy.engine.interval.RouteInterval.to_json`); replaced as trips end.
+``bellow_states``
+    (version 5, issue 12 point 2) One row per vehicle: its bellow calibration (the
+    history of (departure pressure, final mass estimate) pairs, the axles, whether it is
+    learned again after a drift) as JSON text
+    (:meth:`busenergy.engine.bellows.BellowState.to_json`); replaced as trips end.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 #: Schema version these tables correspond to (the number of migrations).
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 #: Kinds of reference profile the ``profiles`` table holds.
 REFERENCE_KINDS: tuple[str, ...] = ("base", "updated", "prior")
@@ -147,6 +152,14 @@ interval_states = sa.Table(
     sa.Column("updated_at", sa.DateTime(timezone=True), nullable=False),
 )
 
+bellow_states = sa.Table(
+    "bellow_states",
+    metadata,
+    sa.Column("vehicle_id", sa.String(200), primary_key=True),
+    sa.Column("state", sa.Text, nullable=False),
+    sa.Column("updated_at", sa.DateTime(timezone=True), nullable=False),
+)
+
 #: Tables the store owns, besides ``schema_version``.
 DATA_TABLES: tuple[str, ...] = (
     "profiles",
@@ -154,4 +167,5 @@ DATA_TABLES: tuple[str, ...] = (
     "trip_profiles",
     "trip_counter",
     "interval_states",
+    "bellow_states",
 )

@@ -593,6 +593,24 @@ class Store:
                 sa.insert(t).values(route_id=route_id, state=state, updated_at=self._clock())
             )
 
+    # ------------------------------------------------------------------ bellow calibration
+    def load_bellow_state(self, vehicle_id: str) -> str | None:
+        """The stored bellow calibration of ``vehicle_id`` (JSON text), or None (issue 12
+        point 2; :class:`busenergy.engine.bellows.BellowState` checks and decodes it)."""
+        t = schema.bellow_states
+        with self._read(f"load the bellow calibration of vehicle {vehicle_id}") as conn:
+            value = conn.execute(sa.select(t.c.state).where(t.c.vehicle_id == vehicle_id)).scalar()
+        return None if value is None else str(value)
+
+    def save_bellow_state(self, vehicle_id: str, state: str) -> None:
+        """Replace the stored bellow calibration of ``vehicle_id``."""
+        t = schema.bellow_states
+        with self._write(f"save the bellow calibration of vehicle {vehicle_id}") as conn:
+            conn.execute(sa.delete(t).where(t.c.vehicle_id == vehicle_id))
+            conn.execute(
+                sa.insert(t).values(vehicle_id=vehicle_id, state=state, updated_at=self._clock())
+            )
+
     # ------------------------------------------------------------------ helpers
     def _profile_values(self, profile: RouteProfile) -> dict[str, Any]:
         values = _blob_values(profile)

@@ -85,7 +85,10 @@ HONOURED_SETTINGS = frozenset(
         # (issue 12 point 8) inert while path_matching is off; path_matching on is refused
         # by :func:`unsupported` (the kernel has no path matching)
         "path_matching path_on_m path_off_m path_off_after_m diversion_max_m diversion_max_s "
-        "recognise_within_m"
+        "recognise_within_m "
+        # (issue 12 point 2) inert while bellow_mass is off; bellow_mass on is refused by
+        # :func:`unsupported` (the kernel reads no bellow columns)
+        "bellow_mass bellow_window_s bellow_min_trips"
     ).split()
 )
 
@@ -99,6 +102,8 @@ def unsupported(settings: EngineSettings) -> str | None:
     unknown = sorted(f for f in settings.__dataclass_fields__ if f not in HONOURED_SETTINGS)
     if settings.path_matching:
         unknown.append("path_matching")
+    if settings.bellow_mass:
+        unknown.append("bellow_mass")
     if unknown:
         return f"engine setting(s) {', '.join(unknown)} not reproduced by the kernel"
     spec = get_estimator(settings.estimator)
