@@ -128,8 +128,12 @@ def summary(e: pd.DataFrame) -> dict[str, float]:
         "pre-trip %": float(e["forecast_0_pct"].mean()),
         "10 % %": float(e["forecast_10_pct"].mean()),
         "25 % %": float(e["forecast_25_pct"].mean()),
-        "pre mass kg": float((e["pre_mass_kg"] - e["true_mass_kg"]).abs().mean()),
-        "end mass kg": float((e["end_mass_kg"] - e["true_mass_kg"]).abs().mean()),
+        # the filters' mass is an effective mass (it absorbs rolling resistance, slope and
+        # drag deviations too): its offset from the true mass is the bias, the spread of
+        # (estimate - true) over trips is what says whether it follows the load
+        "pre bias kg": float((e["pre_mass_kg"] - e["true_mass_kg"]).mean()),
+        "pre sd kg": float((e["pre_mass_kg"] - e["true_mass_kg"]).std()),
+        "end sd kg": float((e["end_mass_kg"] - e["true_mass_kg"]).std()),
         "unusable": float(flags.map(lambda f: "bellows_unusable" in f).sum()),
         "drift": float(flags.map(lambda f: "bellow_drift" in f).sum()),
     }
@@ -158,7 +162,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{a.route} seed {a.seed}: {a.buses} buses x {a.days} days from {a.start}, load "
         f"variation {a.load_variation}; profiles from day 0, scored days {a.fault_day}.."
     )
-    heads = ("trips", "pre-trip %", "10 % %", "25 % %", "pre mass kg", "end mass kg")
+    heads = ("trips", "pre-trip %", "10 % %", "25 % %", "pre bias kg", "pre sd kg", "end sd kg")
     heads += ("unusable", "drift")
     print(f"{'case':>8s} {'bellows':>8s} " + " ".join(f"{h:>11s}" for h in heads))
     kept: dict[str, pd.DataFrame] = {}

@@ -1464,7 +1464,7 @@ class VehicleEngine:
         tp = trip.bellow_tp
         if tp is None or status != "complete" or trip.lookup is None:
             return None
-        if trip.flags & {CHARGING, "diverted", "restarted"}:
+        if trip.flags & {CHARGING, "diverted"}:
             return None
         st = self._vehicle_bellows()
         new, drift = eb.after_trip(st, tp, trip.bellow_axles, trip.mass_kg, self._bellow_params)
