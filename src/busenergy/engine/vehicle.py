@@ -232,6 +232,8 @@ class _Trip:
         "bellow_tp",
         "bellow_axles",
         "bellow_kg",
+        "prior_kg",
+        "bellow_pending",
     )
 
     def __init__(
@@ -285,6 +287,9 @@ class _Trip:
         self.bellow_tp: TripPressure | None = None
         self.bellow_axles = 0
         self.bellow_kg = math.nan
+        # the departure prior's mass before the bellows (a restart measures again) [kg]
+        self.prior_kg = mass[0]
+        self.bellow_pending = False
         self.reanchor(anchor, mass, gain)
         if lookup is not None:
             self.psi_tab = lookup.psi_drive_kwh_kg
@@ -419,7 +424,14 @@ class _Trip:
         tp = self.bellow_tp
         if tp is None:
             return None
-        return [tp.pressure_kpa, list(tp.problems), self.bellow_axles, self.bellow_kg]
+        return [
+            tp.pressure_kpa,
+            list(tp.problems),
+            self.bellow_axles,
+            self.bellow_kg,
+            self.prior_kg,
+            self.bellow_pending,
+        ]
 
     def _paths_state(self) -> dict[str, Any] | None:
         """(issue 12 point 8) The path state, None without path matching."""
@@ -514,6 +526,8 @@ class _Trip:
             )
             self.bellow_axles = int(bellow[2])
             self.bellow_kg = float(bellow[3])
+            self.prior_kg = float(bellow[4])
+            self.bellow_pending = bool(bellow[5])
         self.rec_t = rec_t
         self.rec_d = rec_d
         self.rec_ed = rec_ed
@@ -676,7 +690,7 @@ class VehicleEngine:
         if route_id != self._scheduled:
             self._schedule(route_id)
         trip = self.trip
-        if trip is None and self._bellow_on:
+        if self._bellow_on:
             i = self._bw_i
             self._bw_f[i] = bellow_front_kpa
             self._bw_r[i] = bellow_rear_kpa
@@ -702,6 +716,8 @@ class VehicleEngine:
             trip = self.trip
         if trip is None:
             return None
+        if trip.bellow_pending:
+            self._bellow_again(trip)
         if trip.tracker is not None:
             if self._follow_path(trip, cl):
                 return None
@@ -1325,6 +1341,10 @@ class VehicleEngine:
 
     def _reanchor(self, trip: _Trip, snap: tuple[float, float, float, float, float]) -> None:
         self.detector.begin(snap[0], snap[1])
+        if trip.bellow_tp is not None:
+            # (issue 12 point 2) the bus stands in the start zone again: the bellows are
+            # read again over the window before the sample that goes on with the trip
+            trip.bellow_pending = True
         # a restart begins again from the trip's own prior
         trip.reanchor(snap, (trip.mass0_kg, self._drive_p0), (trip.gain0, self._aux_p0))
 
@@ -1388,6 +1408,7 @@ class VehicleEngine:
             (mass0, start.mass_p),
             (start.aux_gain, start.aux_gain_p),
         )
+        trip.prior_kg = start.mass_kg
         if window is not None:
             trip.bellow_tp = window[0]
             trip.bellow_axles = window[1]
@@ -1457,6 +1478,23 @@ class VehicleEngine:
         st = self._vehicle_bellows()
         mass, _z, flag = eb.departure_mass(st, tp, axles, prior_kg, self._bellow_params)
         return tp, axles, mass, flag
+
+    def _bellow_again(self, trip: _Trip) -> None:
+        """(issue 12 point 2) After a restart, at the first sample of the trip again: the
+        departure window's bellows once more, and the restarted filter from them."""
+        trip.bellow_pending = False
+        tp, axles, mass0, flag = self._bellow_departure(trip.prior_kg)
+        trip.bellow_tp = tp
+        trip.bellow_axles = axles
+        trip.bellow_kg = mass0 if mass0 != trip.prior_kg else math.nan
+        trip.flags.discard(eb.UNUSABLE)
+        trip.flags.discard(eb.DRIFT)
+        if flag:
+            trip.flags.add(flag)
+        if mass0 != trip.mass0_kg:
+            trip.mass0_kg = mass0
+            trip.mass_kg = mass0
+            trip.mass_on = mass0
 
     def _bellow_learn(self, trip: _Trip, status: str) -> eb.BellowState | None:
         """The calibration after this trip (not committed yet; None: unchanged); flags
