@@ -13,11 +13,14 @@ telemetries: clean, the rear bellow sensor drifting ``--drift`` kPa/day from
 ``--fault-day``, the rear sensor dead from ``--fault-day``.
 
 Printed per run, over the scored complete trips: the pre-trip error (the trip's first
-projection against its measured energy, mean |.| [%]), the pre-trip mass error (the first
-prediction's ``mass_kg`` against the simulator's true mean trip mass, mean |.| [kg]), the
-end-of-trip mass error, the forecast error at 10 % and 25 % of the distance, and the trips
-flagged ``bellows_unusable`` / ``bellow_drift``. ``--plot`` draws, for the clean case,
-the pre-trip mass with and without the bellows against the true trip mass.
+projection against its measured energy, mean |.| [%]), the forecast error at 10 % and 25 %
+of the distance, the mass at departure (the first prediction's ``mass_kg``) against the
+simulator's true mean trip mass - its mean offset (``pre bias``: the filters' mass is an
+effective mass, it absorbs rolling resistance, slope and drag deviations too) and the
+spread of (estimate - true) over trips (``pre sd``: whether it follows the load) [kg] -,
+the same spread of the trips' final mass estimates (``end sd``) and the trips flagged
+``bellows_unusable`` / ``bellow_drift``. ``--plot`` draws, for the clean case, the mass
+at departure with and without the bellows and the pre-trip error against the true mass.
 """
 
 from __future__ import annotations

@@ -1396,7 +1396,8 @@ class VehicleEngine:
         mass0 = start.mass_kg
         window: tuple[TripPressure, int, float, str] | None = None
         if self._bellow_on and active is not None:
-            window = self._bellow_departure(mass0)
+            scale = route.reference_mass_kg / reference_kg if reference_kg > 0.0 else 1.0
+            window = self._bellow_departure(mass0, scale)
             mass0 = window[2]
         trip = _Trip(
             route,
@@ -1468,22 +1469,35 @@ class VehicleEngine:
             self.bellows = st
         return st
 
-    def _bellow_departure(self, prior_kg: float) -> tuple[TripPressure, int, float, str]:
-        """The departure window's pressure, axles, the trip's starting mass and a flag."""
+    @staticmethod
+    def _bellow_scale(trip: _Trip) -> float:
+        """The routes file's reference mass over the trip's (its profile's) reference mass:
+        the calibration's masses are on the routes file's scale, so that a profile update
+        that moves the filters' (effective) mass scale does not read as a drift [1]."""
+        ref = trip.mass_ref_kg
+        return trip.route.reference_mass_kg / ref if ref > 0.0 else 1.0
+
+    def _bellow_departure(
+        self, prior_kg: float, scale: float
+    ) -> tuple[TripPressure, int, float, str]:
+        """The departure window's pressure, axles, the trip's starting mass and a flag;
+        ``scale``: :meth:`_bellow_scale`."""
         i = self._bw_i
         f = self._bw_f[i:] + self._bw_f[:i]
         r = self._bw_r[i:] + self._bw_r[:i]
         m = self._bw_m[i:] + self._bw_m[:i]
         tp, axles = eb.departure_pressure(f, r, m, self._bellow_params)
         st = self._vehicle_bellows()
-        mass, _z, flag = eb.departure_mass(st, tp, axles, prior_kg, self._bellow_params)
-        return tp, axles, mass, flag
+        if not (scale > 0.0 and math.isfinite(scale)):
+            scale = 1.0
+        mass, _z, flag = eb.departure_mass(st, tp, axles, prior_kg * scale, self._bellow_params)
+        return tp, axles, (mass / scale if mass != prior_kg * scale else prior_kg), flag
 
     def _bellow_again(self, trip: _Trip) -> None:
         """(issue 12 point 2) After a restart, at the first sample of the trip again: the
         departure window's bellows once more, and the restarted filter from them."""
         trip.bellow_pending = False
-        tp, axles, mass0, flag = self._bellow_departure(trip.prior_kg)
+        tp, axles, mass0, flag = self._bellow_departure(trip.prior_kg, self._bellow_scale(trip))
         trip.bellow_tp = tp
         trip.bellow_axles = axles
         trip.bellow_kg = mass0 if mass0 != trip.prior_kg else math.nan
@@ -1505,7 +1519,9 @@ class VehicleEngine:
         if trip.flags & {CHARGING, "diverted"}:
             return None
         st = self._vehicle_bellows()
-        new, drift = eb.after_trip(st, tp, trip.bellow_axles, trip.mass_kg, self._bellow_params)
+        new, drift = eb.after_trip(
+            st, tp, trip.bellow_axles, trip.mass_kg * self._bellow_scale(trip), self._bellow_params
+        )
         if drift:
             trip.flags.add(eb.DRIFT)
         return None if new is st else new
