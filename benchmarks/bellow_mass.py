@@ -189,7 +189,8 @@ def main(argv: list[str] | None = None) -> None:
                 print(
                     f"{case:>8s} {'on' if on else 'off':>8s} "
                     + " ".join(
-                        f"{s[h]:11.0f}" if h in ("trips", "unusable", "drift") or "kg" in h
+                        f"{s[h]:11.0f}"
+                        if h in ("trips", "unusable", "drift") or "kg" in h
                         else f"{s[h]:11.2f}"
                         for h in heads
                     )

@@ -102,6 +102,7 @@ def test_calibration_is_learned_and_the_pre_trip_mass_follows_the_load(base_stor
     r_on = np.corrcoef(m_on, true[late])[0, 1]
     r_off = np.corrcoef(m_off, true[late])[0, 1]
     assert r_on > 0.95 and r_on > r_off + 0.3
+
     # and the pre-trip forecast (the trip's first projection) is better for it
     def pre_err(res: Any) -> float:
         first = res.predictions.groupby("trip", sort=False)["projected_kwh"].first()
@@ -161,8 +162,11 @@ def test_departure_mass_ignores_an_unusable_or_relearning_calibration():
     assert z == pytest.approx(21000.0) and flag == ""
     assert mass == pytest.approx(20000.0 + k * 1000.0)
     relearning = eb.BellowState(BellowCalibration(p[:4], m[:4], resets=1), 7, relearning=True)
-    assert eb.departure_mass(relearning, tp, 7, 20000.0, params) == (20000.0, pytest.approx(
-        math.nan, nan_ok=True), eb.DRIFT)
+    assert eb.departure_mass(relearning, tp, 7, 20000.0, params) == (
+        20000.0,
+        pytest.approx(math.nan, nan_ok=True),
+        eb.DRIFT,
+    )
     # another set of axles than the calibration's (a dead sensor): unusable
     assert eb.departure_mass(good, tp, 3, 20000.0, params)[::2] == (20000.0, eb.UNUSABLE)
     # never had bellows: no flag
