@@ -50,6 +50,9 @@ DRIFT = "bellow_drift"
 #: Bellow masses outside this ratio to the prior are not believed (a calibration that
 #: ran away, a sensor far off) [1].
 MASS_RATIO_RANGE = (0.7, 1.5)
+#: Share of the calibration's pressure range a departure pressure may lie beyond it before
+#: it is read at the range's end [1].
+EXTRAPOLATE_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,9 @@ def departure_mass(
 ) -> tuple[float, float, str]:
     """(starting mass, bellow mass, flag) of a trip.
 
-    The bellow mass (NaN when the window or the calibration is not usable) is a second
+    The bellow mass (NaN when the window or the calibration is not usable; a pressure
+    beyond the history's range by more than :data:`EXTRAPOLATE_SHARE` of it is read at
+    that bound) is a second
     measurement of the mass at departure: ``kalman.measure`` of the prior (variance: the
     vehicle's trip-mass spread, :func:`prior_sd_kg`) with the calibration's residual
     variance. Without a usable bellow mass the starting mass is the prior, unchanged
@@ -165,7 +170,12 @@ def departure_mass(
     cal = state.calibration
     if not cal.usable:
         return prior_mass_kg, math.nan, DRIFT if state.relearning else ""
-    z, r = bellow_mass(cal, tp)
+    # no extrapolation: a pressure beyond the history's range (widened by a quarter of it
+    # on each side) is read at the range's end, where the fit is backed by trips
+    lo, hi = min(cal.pressures_kpa), max(cal.pressures_kpa)
+    margin = EXTRAPOLATE_SHARE * (hi - lo)
+    p = min(max(tp.pressure_kpa, lo - margin), hi + margin)
+    z, r = bellow_mass(cal, TripPressure(p))
     if not (math.isfinite(z) and math.isfinite(r) and prior_mass_kg > 0.0):
         return prior_mass_kg, math.nan, ""
     ratio = z / prior_mass_kg
