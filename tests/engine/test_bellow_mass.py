@@ -216,3 +216,49 @@ def test_snapshot_round_trip_with_the_bellows(base_store, day):
     )
     assert st_a.bellow_states == st_b.bellow_states and st_a.bellow_states
     assert a.bellows is not None and a.bellows.calibration.usable
+
+
+def test_a_version_4_snapshot_is_still_read(base_store, day):
+    """A snapshot of the format before the bellows (version 4: no ``bellows``,
+    ``bellow_window`` or trip ``bellow``; the settings digest of the default settings) is
+    restored and goes on to the same numbers."""
+    import json
+    import zlib
+
+    from busenergy.engine.snapshot import settings_digest
+
+    settings = EngineSettings()
+    samples = list(iter_samples(table_from_frame(day), ambient=True))
+    cut = len(samples) // 3
+
+    def fresh(store: MemoryStore) -> VehicleEngine:
+        prof = RouteProfiles(store)
+        return VehicleEngine("bus1", ROUTES, prof, Learner(store, prof), settings)
+
+    def feed(eng: VehicleEngine, rows: list[tuple[Any, ...]]) -> list[Any]:
+        return [eng.step(*r[2:12], r[1], r[12]) for r in rows]
+
+    st_a = copy.deepcopy(base_store)
+    a = fresh(st_a)
+    out_a = feed(a, samples)
+    st_b = copy.deepcopy(base_store)
+    b = fresh(st_b)
+    out_b = feed(b, samples[:cut])
+    assert b.trip is not None  # mid-trip
+    data = snapshot_engine(b, compress=False)
+    (n_head,) = struct.unpack_from("<I", data, 16)
+    header = json.loads(data[20 : 20 + n_head])
+    arrays = data[20 + n_head :]
+    del header["engine"]["bellows"], header["engine"]["bellow_window"]
+    del header["trip"]["bellow"]
+    header.pop("format_version", None)
+    assert header["settings"] == settings_digest(settings)
+    head = json.dumps(header).encode()
+    body = struct.pack("<I", len(head)) + head + arrays
+    old = struct.pack("<4sHHII", b"BESN", 4, 0, len(body), zlib.crc32(body)) + body
+    prof = RouteProfiles(st_b)
+    b = restore_engine(old, ROUTES, prof, Learner(st_b, prof), settings)
+    out_b += feed(b, samples[cut:])
+    assert _bits([tuple(p) if p is not None else None for p in out_a]) == _bits(
+        [tuple(p) if p is not None else None for p in out_b]
+    )
