@@ -38,7 +38,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
-from scipy import stats
 
 from busenergy.errors import InputError
 
@@ -274,6 +273,8 @@ def calibrate(
     base = BellowCalibration(tuple(p.tolist()), tuple(m.tolist()), resets=resets)
     if p.size < params.min_trips or float(p.max() - p.min()) < params.min_spread_kpa:
         return base
+    from scipy import stats  # here: importing the engine loads no scipy (batch warm-up)
+
     slope = float(stats.theilslopes(m, p).slope)
     if not (math.isfinite(slope) and slope > 0.0):
         return base
