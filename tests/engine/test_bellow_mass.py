@@ -265,3 +265,10 @@ def test_a_version_4_snapshot_is_still_read(base_store, day):
     assert _bits([tuple(p) if p is not None else None for p in out_a]) == _bits(
         [tuple(p) if p is not None else None for p in out_b]
     )
+
+
+def test_the_batch_path_falls_back_to_the_per_sample_engine_with_the_bellows():
+    from busenergy.engine.batch.fleet import unsupported
+
+    assert unsupported(EngineSettings()) is None
+    assert "bellow_mass" in (unsupported(EngineSettings(bellow_mass=True)) or "")
