@@ -289,6 +289,9 @@ class FleetService:
                         s.drive_current,
                         s.route_id,
                         s.ambient_temperature,
+                        s.bellow_front,
+                        s.bellow_rear,
+                        s.bellow_middle,
                     )
                     if p is not None:
                         preds.append(p)
