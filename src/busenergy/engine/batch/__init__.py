@@ -1,18 +1,15 @@
 """The batch path: a compiled per-vehicle kernel for replaying files (issue 7 point 6).
 
 :class:`BatchFleet` has :class:`busenergy.engine.fleet.Fleet`'s interface and results; the
-per-sample engine stays the one for live use. numba is imported only when
+per-sample engine stays the one for live use. The kernel is C (``_ckernel``, built at
+install; see :mod:`busenergy.engine.batch._kernel` for why), imported only when
 :class:`BatchFleet` is first used (``import busenergy.engine`` never imports it), or by
 :func:`warm_up_in_background`, which a command that will run the kernel calls first.
 """
 
 from __future__ import annotations
 
-import importlib.abc
-import sys
 import threading
-from collections.abc import Sequence
-from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -23,51 +20,13 @@ __all__ = ["BatchFleet", "unsupported", "warm_up", "warm_up_in_background"]
 _warm_thread: threading.Thread | None = None
 
 
-class _NoBlasForThisThread(importlib.abc.MetaPathFinder):
-    """Refuse ``scipy.linalg`` to one thread (numba's start-up probe of its BLAS).
-
-    numba's numpy support probes at start-up whether scipy's BLAS is there (for
-    ``np.dot`` and friends, which the kernel does not use) by importing
-    ``scipy.linalg.cython_blas``, that is all of ``scipy.linalg`` first (about 0.2-0.3 s).
-    Refused at ``scipy.linalg``, numba records "no BLAS" for this
-    process: numba code using BLAS would not compile here, and there is none in busenergy.
-    Other threads, and this one after the warm-up, import scipy as usual.
-    """
-
-    def __init__(self, ident: int) -> None:
-        self.ident = ident
-
-    def find_spec(
-        self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
-    ) -> None:
-        if fullname == "scipy.linalg" and threading.get_ident() == self.ident:
-            raise ImportError("busenergy's batch kernel does not use BLAS")
-        return None
-
-
 def warm_up() -> None:
-    """Import the kernel (numba) and initialise numba's compiler target, once.
+    """Import the batch path (its fleet and the C kernel), once.
 
-    This is the fixed start-up cost of the batch path, paid before the first kernel call
-    whether its code comes from the cache or is compiled (about 0.6-0.8 s of CPU, most of
-    it numba's own imports and its target's registries). Idempotent and thread-safe
-    (numba's global compiler lock).
+    The kernel itself loads in about a millisecond (it was numba's start-up, 0.9 s of CPU,
+    before the loop was C); what remains is the fleet module's imports. Idempotent.
     """
-    finder = _NoBlasForThisThread(threading.get_ident())
-    blocked = "scipy.linalg" not in sys.modules
-    if blocked:
-        sys.meta_path.insert(0, finder)
-    try:
-        from numba.core.compiler_lock import global_compiler_lock
-        from numba.core.registry import cpu_target
-
-        import busenergy.engine.batch.fleet  # noqa: F401  (numba, the kernel's functions)
-
-        with global_compiler_lock:
-            cpu_target.target_context.refresh()
-    finally:
-        if blocked:
-            sys.meta_path.remove(finder)
+    import busenergy.engine.batch.fleet  # noqa: F401  (the kernel and its fleet)
 
 
 def warm_up_in_background() -> threading.Thread:
@@ -75,13 +34,13 @@ def warm_up_in_background() -> threading.Thread:
 
     A command that will run the kernel calls this before its other start-up work
     (opening the store, reading the first Parquet batches, which release the GIL) so that
-    numba's start-up overlaps it on a second core; the first kernel call waits for it.
+    the batch path's imports overlap it; the first kernel call waits for it.
     """
     global _warm_thread
     if _warm_thread is None:
         import numpy  # noqa: F401  (imported here first: the thread never races its import)
 
-        _warm_thread = threading.Thread(target=_warm_quietly, name="busenergy-numba-warm-up")
+        _warm_thread = threading.Thread(target=_warm_quietly, name="busenergy-batch-warm-up")
         _warm_thread.daemon = True
         _warm_thread.start()
     return _warm_thread

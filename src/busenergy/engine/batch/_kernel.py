@@ -1,25 +1,31 @@
-"""The compiled per-vehicle sample loop of the batch path (numba, nopython, ``cache=True``).
+"""The per-vehicle sample loop of the batch path: the reference in Python, run in C.
 
-Why numba (issue 7 point 6), against what the project already has:
+This module holds the loop as plain Python over scalars and numpy arrays (the readable
+reference, and the fallback when the package was built without a C compiler), the state
+layout (the ``F_*``/``S_*``/``P_*`` indices) and :data:`kernel_run`, the loop the batch
+path calls: the C translation in ``_ckernel.c`` (built at install by ``setup.py``, as the
+mypyc modules are), or :func:`run` below when the extension is not there.
 
-- **mypyc** already compiles the per-sample engine (about 3x over CPython), but its output
-  is still CPython objects: every sample is a method call with boxed floats, a
-  :class:`~busenergy.records.Prediction` tuple and attribute reads; ~0.3 M samples/s. The
-  aim (2 M samples/s per core) needs a loop over raw float64 arrays with no object per
-  sample, which mypyc does not give.
-- **Cython** and **C via cffi** would give that loop, but need a C compiler at install and
-  a build step per platform (wheels for every target), and the logic would live in a
-  second language next to the Python engine it must equal. The sdist/wheel checks of
-  ``make test`` would have to build them.
-- **numba** compiles this very Python (a subset: scalars and numpy arrays) to machine code
-  with LLVM at first use, from a pure-Python wheel: nothing to build at install, the code
-  reads like the per-sample engine line by line (so equality is checked by reading as well
-  as by tests), and IEEE float64 arithmetic without ``fastmath`` gives the same numbers
-  as CPython. The price is the JIT time of the first run (a few seconds), which
-  ``cache=True`` pays once per machine: the compiled code is kept in ``NUMBA_CACHE_DIR``,
-  which defaults here (when the variable is unset and the package folder is not writable,
-  as in a read-only wheel install) to a ``busenergy/numba`` folder in the user cache
-  directory. ``make bench`` reports the whole command cold and warm.
+Why C (issue 7 point 6 allows numba, Cython or C via cffi), measured on this project:
+
+- **numba** (the first batch kernel) compiles this very Python with LLVM, but every
+  process pays its start-up: ``import numba`` and loading the cached machine code of each
+  function cost about 0.9-1.0 s of CPU, a quarter of the per-sample ``busenergy replay``
+  of a 16 h service day, before any sample is read (and the first run on a machine
+  compiled for ~10 s). The aim (the whole command 4x faster than the per-sample engine)
+  cannot be met with it. It also adds numba + llvmlite (~100 MB) to every install.
+- **mypyc** (the per-sample hot path) keeps CPython objects per sample: ~0.3 M samples/s.
+- **Cython** would give the loop, but adds a build dependency and a third language
+  dialect for ~700 lines of scalar arithmetic.
+- **C** through a CPython extension: a C compiler is required at install already (mypyc),
+  the loop is scalar arithmetic over float64/int64 arrays that translates line for line,
+  the extension takes numpy arrays through the buffer protocol (no numpy headers, no
+  cffi at run time), loads in about a millisecond and runs the loop faster than numba.
+  The price is that the logic lives twice (here and in ``_ckernel.c``): the parity tests
+  compare the C loop with the per-sample engine, and ``tests/engine/test_kernel.py``
+  compares it with this reference and checks the layout constants on both sides.
+  Compiled with ``-ffp-contract=off`` and without ``-ffast-math``, every operation rounds
+  as CPython's float does (IEEE float64; ``%`` as Python's), so the numbers are the same.
 
 The loop mirrors ``telemetry/cleaning.py`` (SampleCleaner.push), ``routes/detector.py``
 (TripDetector.update) and ``engine/vehicle.py`` (VehicleEngine.step, _estimate,
@@ -36,30 +42,10 @@ of its input. Reliability and the check bits are in two small functions of their
 from __future__ import annotations
 
 import math
-import os
-import sys
-from pathlib import Path
+from collections.abc import Callable
+from typing import Any
 
-
-def _cache_dir() -> None:
-    """Point numba's cache at a user folder when the package folder is not writable."""
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return
-    here = Path(__file__).resolve().parent
-    if os.access(here, os.W_OK):
-        return  # numba keeps its cache in __pycache__ beside this file
-    base = os.environ.get("XDG_CACHE_HOME") or (
-        os.path.join(os.environ.get("LOCALAPPDATA", ""), "cache")
-        if sys.platform == "win32"
-        else os.path.join(os.path.expanduser("~"), ".cache")
-    )
-    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "busenergy", "numba")
-
-
-_cache_dir()
-
-import numba  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 # ---------------------------------------------------------------------------- constants
 J_PER_KWH = 3.6e6
@@ -337,7 +323,9 @@ OUT_COLUMNS = (
 )
 OI_CHECKS, OI_TRIPNO, OI_ROW = 0, 1, 2
 
-_jit = numba.njit(cache=True, nogil=True)
+def _jit(f: Callable[..., Any]) -> Callable[..., Any]:
+    """Marks the loop's functions (they were numba's ``njit``; _ckernel.c mirrors them)."""
+    return f
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -1202,3 +1190,15 @@ def new_state(
     hits = np.zeros(n_routes, dtype=np.int64)
     dts = np.zeros(RATE_WINDOW, dtype=np.float64)
     return fs, st, cur, hits, dts
+
+
+#: The loop the batch path runs: ``_ckernel.run`` (C), or :func:`run` without the extension.
+kernel_run: Callable[..., int]
+try:
+    from busenergy.engine.batch._ckernel import run as _c_run
+except ImportError:  # built without a C compiler (BUSENERGY_PURE_PYTHON=1): the reference
+    kernel_run = run
+    COMPILED = False
+else:
+    kernel_run = _c_run
+    COMPILED = True

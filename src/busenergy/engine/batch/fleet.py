@@ -34,6 +34,7 @@ import pyarrow.compute as pc
 from busenergy.engine import checks as ck
 from busenergy.engine import prior
 from busenergy.engine.batch import _kernel as kn
+from busenergy.engine.batch._kernel import kernel_run
 from busenergy.engine.context import NEUTRAL, start_prior
 from busenergy.engine.fleet import AMBIENT_COLUMN, STEP_COLUMNS
 from busenergy.engine.interval import trip_errors_pct
@@ -271,7 +272,7 @@ class BatchFleet:
             )
         from busenergy.engine.batch import warm_up
 
-        warm_up()  # numba's start-up (waits for warm_up_in_background's thread, if any)
+        warm_up()  # the kernel's imports (done already when this module runs)
         self.routes = routes
         self.settings = settings
         self.has_drivetrain = has_drivetrain
@@ -512,7 +513,7 @@ class BatchFleet:
             else:
                 psi, aux_at, tim, aux = tb.psi, tb.aux_at, tb.time, tb.aux
             rec = veh.rec
-            ret = kn.run(
+            ret = kernel_run(
                 veh.fs, veh.st, self._pf, self._pi, self._rt, self._same_start, self._cand,
                 self._unknown, veh.cur, veh.hits, veh.dts,
                 t, lat, lon, hdg, spd, odo, vb, ib, vd, idr, rcode, rows, len(t),
