@@ -14,15 +14,15 @@ Prints, measured in this process on the same data:
 - the batch kernel (:mod:`busenergy.engine.batch`, issue 7 point 6) on the same data:
   samples per second inside the compiled loop alone and through the whole
   :class:`BatchFleet` (its Python orchestration and columnar output included), the
-  per-sample engine's ``Fleet.feed`` on the same data, and their ratios; its first call's
-  compile or cache-load time,
+  per-sample engine's ``Fleet.feed`` on the same data, and their ratios; its first feed's
+  time (the C kernel has no start-up of its own),
 - the whole ``busenergy replay`` command on one bus's service day at 10 Hz (line 401,
   ``--trips-per-day`` trips, simulated here): ``--engine sample`` against the batch
-  default, cold (an empty numba cache: JIT compile included) and warm (cached), wall
-  and CPU time of the command as a user runs it, medians of ``--runs`` runs each, with
-  ratios; the outputs are compared byte for byte. Beside them the fixed costs that bound
-  the batch command from below: the interpreter with the command's imports, numba's
-  start-up, the kernel loop on the day's samples (at the rate measured above).
+  default, wall and CPU time of the command as a user runs it, medians of ``--runs``
+  interleaved runs each, with ratios; the outputs (predictions and trips CSV) are
+  compared byte for byte. Beside them the fixed costs that bound the batch command from
+  below: the interpreter with the command's imports (the C kernel included), the kernel
+  loop on the day's samples (at the rate measured above).
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ def batch_rates(table, routes, store, settings) -> dict[str, float]:
     from busenergy.engine.batch import fleet as batch_fleet
     from busenergy.engine.fleet import Fleet
 
-    inner = kn.run
+    inner = batch_fleet.kernel_run
     spent = [0.0]
 
     def timed(*args):  # the compiled loop alone (a handful of calls per vehicle and window)
@@ -197,7 +197,7 @@ def batch_rates(table, routes, store, settings) -> dict[str, float]:
 
     def one_run(with_start: bool = False) -> tuple[float, float, int]:
         data = copy.deepcopy(store)
-        t_start = CLOCK()  # BatchFleet() runs numba's start-up (batch.warm_up) once
+        t_start = CLOCK()
         fleet = batch_fleet.BatchFleet(routes, data, settings, True)
         rows = [0]
         spent[0] = 0.0
@@ -206,13 +206,14 @@ def batch_rates(table, routes, store, settings) -> dict[str, float]:
         fleet.finish()
         return CLOCK() - t0, spent[0], rows[0]
 
-    kn.run = timed
+    batch_fleet.kernel_run = timed
     try:
-        # numba's start-up plus the first call: compiles, or loads the cached machine code
-        first, _, _ = one_run(with_start=True)
+        first, _, _ = one_run(with_start=True)  # the first feed (warm-up of the caches)
         runs = [one_run() for _ in range(3)]
     finally:
-        kn.run = inner
+        batch_fleet.kernel_run = inner
+    if inner is kn.run:
+        print("(the batch kernel runs its Python reference: built without a C compiler)")
     n = len(table)
     whole = min(r[0] for r in runs)
     kernel = min(r[1] for r in runs)
@@ -233,7 +234,7 @@ def batch_rates(table, routes, store, settings) -> dict[str, float]:
 
 def command_times(trips_per_day: int, keep: Path | None = None, runs: int = 3) -> dict[str, Any]:
     """Wall and CPU time of ``busenergy replay`` on one bus's 10 Hz service day, per engine:
-    medians of ``runs`` runs (cold: each with an empty numba cache)."""
+    medians of ``runs`` interleaved runs; the predictions and trips CSV compared."""
     exe = str(Path(sys.executable).with_name("busenergy"))
     tmp = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="bench-replay-"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -275,27 +276,23 @@ def command_times(trips_per_day: int, keep: Path | None = None, runs: int = 3) -
             shutil.copy(tmp / "base.sqlite", tmp / f"{tag}.sqlite")
             return run(
                 "replay", "--routes", str(sim / "routes.toml"), "--store",
-                str(tmp / f"{tag}.sqlite"), "--out", str(tmp / f"{tag}.csv"), "--engine", engine,
+                str(tmp / f"{tag}.sqlite"), "--out", str(tmp / f"{tag}.csv"), "--trips",
+                str(tmp / f"{tag}-trips.csv"), "--engine", engine,
                 str(sim / "telemetry.parquet"), env=env,
             )  # fmt: skip
 
-        cache = tmp / "numba-cache"
-        env = {"NUMBA_CACHE_DIR": str(cache)}
-        cold, warm, sample = [], [], []
+        warm, sample = [], []
         for _ in range(runs):  # interleaved: a busy machine slows each kind alike
-            shutil.rmtree(cache, ignore_errors=True)
-            cold.append(replay("batch", "batch", env))
-            warm.append(replay("batch", "batch", env))
+            warm.append(replay("batch", "batch"))
             sample.append(replay("sample", "sample"))
-        same = filecmp.cmp(tmp / "batch.csv", tmp / "sample.csv", shallow=False)
+        same = filecmp.cmp(tmp / "batch.csv", tmp / "sample.csv", shallow=False) and (
+            filecmp.cmp(tmp / "batch-trips.csv", tmp / "sample-trips.csv", shallow=False)
+        )
         py = sys.executable
         imports = [
             run("-c", "import busenergy.cli, busenergy.engine.replay, busenergy.store, "
-                "busenergy.output, busenergy.telemetry.stream", argv0=py)
-            for _ in range(runs)
-        ]  # fmt: skip
-        numba = [
-            run("-c", "from busenergy.engine.batch import warm_up; warm_up()", env=env, argv0=py)
+                "busenergy.output, busenergy.telemetry.stream, busenergy.engine.batch.fleet",
+                argv0=py)
             for _ in range(runs)
         ]  # fmt: skip
         bare = [run("-c", "pass", argv0=py) for _ in range(runs)]
@@ -306,12 +303,10 @@ def command_times(trips_per_day: int, keep: Path | None = None, runs: int = 3) -
         return {
             "samples": n,
             "sample": median(sample),
-            "cold": median(cold),
             "warm": median(warm),
             "same": same,
             "interpreter": median(bare),
             "imports": median(imports),
-            "numba": median(numba),
         }
     finally:
         if keep is None:
@@ -392,7 +387,7 @@ def main() -> None:
     print(f"per-sample Fleet.feed:      {br['sample_fleet']:12,.0f} samples/s per core")
     print(f"ratio kernel/per-sample:    {br['kernel'] / br['sample_fleet']:12,.1f} x")
     print(f"ratio BatchFleet/Fleet:     {br['batch_fleet'] / br['sample_fleet']:12,.1f} x")
-    print(f"first run (numba start-up, JIT or cache): {br['first_s']:.2f} s (whole first feed)")
+    print(f"first feed (BatchFleet built, first window): {br['first_s']:.2f} s")
     if args.command_trips > 0:
         ct = command_times(args.command_trips, args.keep, args.runs)
         n = ct["samples"]
@@ -402,36 +397,29 @@ def main() -> None:
             f"({n:,} samples), the whole command, medians of {args.runs} runs:"
         )
         print("                              wall [s]   CPU [s] (user + system of the command)")
-        for label, key in (
-            ("--engine sample:", "sample"),
-            ("batch, cold (JIT compile):", "cold"),
-            ("batch, warm (cached):", "warm"),
-        ):
+        for label, key in (("--engine sample:", "sample"), ("batch (C kernel):", "warm")):
             wall, cpu = ct[key]
             print(f"{label:28s}{wall:10,.2f}{cpu:10,.2f}")
         base_wall, base_cpu = ct["sample"]
-        ratios = (("ratio sample/batch cold:", "cold"), ("ratio sample/batch warm:", "warm"))
-        for label, key in ratios:
-            wall, cpu = ct[key]
-            aim = "  (aim >= 4)" if key == "warm" else ""
-            print(f"{label:28s}{base_wall / wall:9,.1f}x{base_cpu / cpu:9,.1f}x{aim}")
+        wall, cpu = ct["warm"]
+        print(f"{'ratio sample/batch:':28s}{base_wall / wall:9,.1f}x{base_cpu / cpu:9,.1f}x"
+              "  (aim >= 4)")  # fmt: skip
         print("fixed costs of the batch command (floor):")
         kernel_s = n / br["kernel"]
         for label, key in (
             ("interpreter alone:", "interpreter"),
             ("interpreter + imports:", "imports"),
-            ("interpreter + numba start:", "numba"),
         ):
             wall, cpu = ct[key]
             print(f"{label:28s}{wall:10,.2f}{cpu:10,.2f}")
         print(f"{'kernel loop, these samples:':28s}{kernel_s:10,.2f}{kernel_s:10,.2f}"
               "  (at the kernel rate above)")  # fmt: skip
-        floor = ct["imports"][1] + ct["numba"][1] - ct["interpreter"][1] + kernel_s
+        floor = ct["imports"][1] + kernel_s
         print(
-            f"CPU floor (imports + numba + kernel): {floor:.2f} s -> at most "
+            f"CPU floor (imports + kernel): {floor:.2f} s -> at most "
             f"{base_cpu / floor:.1f}x the per-sample command's CPU"
         )
-        print(f"predictions CSV identical:  {'yes' if ct['same'] else 'NO'}")
+        print(f"predictions and trips CSV identical: {'yes' if ct['same'] else 'NO'}")
         if not ct["same"]:
             raise SystemExit(1)
     if not math.isfinite(rate):

@@ -616,10 +616,6 @@ def replay_cmd(
             from busenergy.telemetry.arrow_only import arrow_without_pandas
 
             arrow_without_pandas()
-            # numba's start-up overlaps the imports, store and reading
-            from busenergy.engine.batch import warm_up_in_background
-
-            warm_up_in_background()
         from busenergy.engine import EngineSettings
         from busenergy.engine.learning import ALREADY_STORED
         from busenergy.engine.replay import run_replay

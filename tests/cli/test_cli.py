@@ -448,7 +448,8 @@ heavy = ("pandas", "matplotlib", "fastapi", "uvicorn", "nats", "aiomqtt", "scipy
          "busenergy.service.run", "busenergy.evaluate", "busenergy.onboard.cli",
          "busenergy.security.cli", "busenergy.service.cli", "busenergy.uplink.cli",
          "rich.progress")
-print("IMPORTED", *sorted(m for m in (*heavy, "numba") if m in sys.modules))
+kernel = "busenergy.engine.batch._ckernel"
+print("IMPORTED", *sorted(m for m in (*heavy, "numba", kernel) if m in sys.modules))
 """
 
 
@@ -474,7 +475,7 @@ def test_batch_replay_imports_only_what_it_needs(
         imported = done.stdout.splitlines()[-1].split()[1:]
         outputs[engine] = (pred.read_bytes(), trips.read_bytes(), done.stderr)
         if engine == "batch":
-            assert imported == ["numba"]
+            assert imported == ["busenergy.engine.batch._ckernel"]  # C, not numba
     assert outputs["batch"] == outputs["sample"]
 
 

@@ -198,20 +198,103 @@ def test_import_does_not_load_numba():
     assert out.stdout.strip() == "False"
 
 
-def test_warm_up_in_background_skips_scipy_for_numba_only():
-    # numba's start-up in a thread, without its scipy BLAS probe; scipy still imports after
+def test_warm_up_in_background_loads_the_c_kernel_not_numba():
+    # the kernel is C (engine/batch/_ckernel.c): the warm-up imports it, never numba
     code = (
         "import sys\n"
         "from busenergy.engine.batch import warm_up_in_background\n"
         "t = warm_up_in_background()\n"
         "assert warm_up_in_background() is t\n"
         "t.join()\n"
-        "print('numba' in sys.modules, any(m.startswith('scipy.linalg') for m in sys.modules))\n"
-        "import scipy.linalg.cython_blas\n"
-        "print('scipy.linalg' in sys.modules)\n"
+        "from busenergy.engine.batch import _kernel\n"
+        "print('numba' in sys.modules, 'busenergy.engine.batch._ckernel' in sys.modules,"
+        " _kernel.COMPILED)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["True", "False", "True"]
+    assert out.stdout.split() == ["False", "True", "True"]
+
+
+def test_c_layout_is_the_references():
+    # _ckernel.c and _kernel.py index the same state arrays the same way
+    from busenergy.engine.batch import _ckernel, _kernel
+
+    layout = _ckernel.layout()
+    assert layout == {name: getattr(_kernel, name) for name in layout}
+
+
+def test_c_kernel_refuses_wrong_arrays(clean_day, clean_store):
+    # a wrong array is a TypeError naming the argument (never a crash or a silent misread)
+    from busenergy.engine.batch import _ckernel, _kernel
+
+    fs, st, cur, hits, dts = _kernel.new_state(2, True)
+    args = [fs, st, np.zeros(_kernel.PF_SIZE), np.zeros(_kernel.PI_SIZE, dtype=np.int64)]
+    args += [np.zeros((2, _kernel.R_SIZE)), np.zeros((2, 2), dtype=np.int64)]
+    args += [np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=np.int64), cur, hits, dts]
+    args += [np.zeros(3) for _ in range(10)]
+    args += [np.zeros(3, dtype=np.int64), np.arange(3, dtype=np.int64), 3]
+    args += [np.zeros(2) for _ in range(4)] + [np.zeros(8, dtype=np.float32) for _ in range(4)]
+    args += [np.zeros((len(_kernel.OUT_COLUMNS), 3)), np.zeros((3, 3), dtype=np.int64), 0]
+    assert _ckernel.run(*args) == _kernel.RET_DONE
+    wrong = list(args)
+    wrong[11] = np.zeros(3, dtype=np.float32)  # t as float32
+    with pytest.raises(TypeError, match="t must be a 1D float64"):
+        _ckernel.run(*wrong)
+    wrong = list(args)
+    wrong[2] = np.zeros(_kernel.PF_SIZE)[::2]  # pf strided
+    with pytest.raises(TypeError, match="pf must be a C-contiguous"):
+        _ckernel.run(*wrong)
+    wrong = list(args)
+    wrong[21] = np.full(3, 5, dtype=np.int64)  # a route code without candidates
+    st[_kernel.S_NEXT] = 0
+    with pytest.raises(ValueError, match="route code"):
+        _ckernel.run(*wrong)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["kalman", "rls_battery_only_split", "nlms_interval_source"],
+)
+def test_c_kernel_equals_its_python_reference(bad_day, monkeypatch, case):
+    # the C loop and _kernel.py's Python loop give the same bits on a day with faults
+    from busenergy.engine.batch import _kernel
+    from busenergy.engine.batch import fleet as batch_fleet
+
+    tel, routes, store = bad_day
+    settings = EngineSettings()
+    if case == "rls_battery_only_split":
+        tel = tel.drop(columns=["drive_voltage", "drive_current"])
+        store = _base_store(_table(tel), routes)
+        settings = EngineSettings(estimator="rls", battery_only_split=True)
+    elif case == "nlms_interval_source":
+        settings = replace(INTERVAL_SETTINGS, estimator="nlms", projection="source")
+    table = _table(tel)
+    frames = []
+    for run in (_kernel.kernel_run, _kernel.run):
+        monkeypatch.setattr(batch_fleet, "kernel_run", run)
+        batch = BatchFleet(routes, copy.deepcopy(store), settings, table.has_drivetrain)
+        batches: list[pa.RecordBatch] = []
+        batch.feed(table, on_batch=batches.append)
+        batch.finish()
+        frames.append((pa.Table.from_batches(batches).to_pandas(), batch.drain_trips()))
+    (p_c, t_c), (p_py, t_py) = frames
+    assert t_c and len(p_c) > 1000, "the case has no trips: it tests nothing"
+    pd.testing.assert_frame_equal(p_c, p_py, check_exact=True)
+    assert [t.to_dict() for t in t_c] == [t.to_dict() for t in t_py] or _trips_same_nan(
+        t_c, t_py
+    )
+
+
+def _trips_same_nan(t1, t2) -> bool:
+    """Trip summaries equal bit for bit, NaN equal to NaN."""
+    for a, b in zip(t1, t2, strict=True):
+        for key, va in a.to_dict().items():
+            vb = b.to_dict()[key]
+            if isinstance(va, float) and math.isnan(va):
+                if not (isinstance(vb, float) and math.isnan(vb)):
+                    return False
+            elif va != vb:
+                return False
+    return len(t1) == len(t2)
 
 
 def test_every_setting_is_supported():
@@ -468,20 +551,6 @@ def test_records_for_profile_building_are_the_same(clean_day):
         assert (a.trip_id, a.route_id, a.mass_kg) == (b.trip_id, b.route_id, b.mass_kg)
         for name in ("time_s", "distance_m", "drive_energy_j", "aux_energy_j"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-
-
-def test_cache_dir_falls_back_to_the_user_cache(monkeypatch, tmp_path):
-    # a read-only install (the package folder not writable): numba caches in the user's folder
-    from busenergy.engine.batch import _kernel
-
-    monkeypatch.setenv("NUMBA_CACHE_DIR", "")  # unset (and restored after the test)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    monkeypatch.setattr(_kernel.os, "access", lambda path, mode: False)
-    _kernel._cache_dir()
-    assert _kernel.os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "busenergy" / "numba")
-    monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere/else")
-    _kernel._cache_dir()  # a cache folder the user chose is kept
-    assert _kernel.os.environ["NUMBA_CACHE_DIR"] == "/somewhere/else"
 
 
 #: (issue 12 point 6) interval settings: non-default tables and the filters' variance on

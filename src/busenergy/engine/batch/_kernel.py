@@ -829,7 +829,7 @@ def _estimate(  # type: ignore[no-untyped-def]
             if moving < 0.0:
                 moving = 0.0
             ea = fs[F_STAND_E_J] + fs[F_STAND_E_J] / stand_s * moving
-        last_ea = rec_ea[st[S_REC_N] - 1]
+        last_ea = float(rec_ea[st[S_REC_N] - 1])  # float64 from here on, as in C
         if not ea > last_ea:
             ea = last_ea
         ed = eb - ea
