@@ -2,7 +2,7 @@
 
 Both engines (:class:`~busenergy.engine.vehicle.VehicleEngine` and
 :class:`~busenergy.engine.batch.fleet.BatchFleet`) start each trip's two filters from
-:func:`departure_prior`, in Python at the trip start (``_start_trip``); the numba kernel
+:func:`departure_prior`, in Python at the trip start (``_start_trip``); the C kernel
 takes the result from its state arrays (``F_MASS0``, ``F_GAIN0``). After each trip
 :func:`recent_after_trip` folds the trip's final estimates into the vehicle's
 :class:`RecentState`. Pure functions: state in, state out.
