@@ -57,6 +57,12 @@ import busenergy, sys
 if "site-packages" not in busenergy.__file__:
     sys.exit(f"check_wheel: busenergy imported from {busenergy.__file__}, not the wheel")
 EOF
+"$work/venv/bin/python" - <<'EOF'
+import sys
+from busenergy.engine.batch import _kernel
+if not _kernel.COMPILED:
+    sys.exit("check_wheel: the wheel's batch kernel is not compiled (no _ckernel extension)")
+EOF
 "$be" simulate --route all --buses 1 --days 1 --out sim-all
 for f in telemetry.csv telemetry.parquet truth.csv routes.toml ATTRIBUTION.txt; do
   [ -s "sim-all/$f" ] || { echo "check_wheel: simulate wrote no $f"; exit 1; }
