@@ -279,9 +279,7 @@ def test_c_kernel_equals_its_python_reference(bad_day, monkeypatch, case):
     (p_c, t_c), (p_py, t_py) = frames
     assert t_c and len(p_c) > 1000, "the case has no trips: it tests nothing"
     pd.testing.assert_frame_equal(p_c, p_py, check_exact=True)
-    assert [t.to_dict() for t in t_c] == [t.to_dict() for t in t_py] or _trips_same_nan(
-        t_c, t_py
-    )
+    assert _trips_same_nan(t_c, t_py)
 
 
 def _trips_same_nan(t1, t2) -> bool:

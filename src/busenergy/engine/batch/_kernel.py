@@ -323,6 +323,7 @@ OUT_COLUMNS = (
 )
 OI_CHECKS, OI_TRIPNO, OI_ROW = 0, 1, 2
 
+
 def _jit(f: Callable[..., Any]) -> Callable[..., Any]:
     """Marks the loop's functions (they were numba's ``njit``; _ckernel.c mirrors them)."""
     return f
