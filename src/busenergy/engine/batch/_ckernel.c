@@ -227,10 +227,19 @@ static i64 check_bits(i64 base, double projected, double est, double meas, doubl
     return mask;
 }
 
+/* int(x) for a table index: truncation toward zero as Python's; NaN and values beyond
+ * int64 (an infinite distance from a broken odometer) give INT64_MAX, so the caller takes
+ * its "past the table's end" branch instead of C's undefined conversion. */
+static inline i64 trunc_index(double x)
+{
+    if (x < 9.0e18) return x > -9.0e18 ? (i64)x : 0;
+    return INT64_MAX;
+}
+
 static inline double table_at(const double *table, i64 len, double x)
 {
     if (x <= 0.0) return table[0];
-    i64 i = (i64)x;
+    i64 i = trunc_index(x);
     i64 last = len - 1;
     if (i >= last) return table[last];
     return table[i] + (x - (double)i) * (table[i + 1] - table[i]);
@@ -241,7 +250,7 @@ static inline double aux_energy(const K *k, double elapsed_s)
     const double *fs = k->fs;
     double x = elapsed_s / fs[F_AUX_STEP_S];
     if (x <= 0.0) return 0.0;
-    i64 i = (i64)x;
+    i64 i = trunc_index(x);
     i64 last = k->n_aux - 1;
     if (i >= last) {
         double extra_s = elapsed_s - (double)last * fs[F_AUX_STEP_S];
@@ -687,7 +696,7 @@ static void estimate(K *k, i64 row)
         aux_ref_d = 0.0;
         t_ref_d = 0.0;
     } else {
-        i = (i64)x;
+        i = trunc_index(x);
         if (i >= st[S_LAST_I]) {
             psi_d = fs[F_PSI_TOT];
             aux_ref_d = fs[F_AUX_TOT];
@@ -703,7 +712,7 @@ static void estimate(K *k, i64 row)
         }
     }
     x = el * fs[F_INV_AUX_STEP];
-    i = (i64)x;
+    i = trunc_index(x);
     double psi_a;
     if (i >= st[S_AUX_LAST_I]) {
         psi_a = aux_energy(k, el);
@@ -818,7 +827,7 @@ static void estimate(K *k, i64 row)
         q_lo = fs[F_INT_LO];
         q_hi = fs[F_INT_HI];
     } else {
-        i = (i64)x;
+        i = trunc_index(x);
         if (i >= last) {
             q_lo = fs[F_INT_LO + last];
             q_hi = fs[F_INT_HI + last];
