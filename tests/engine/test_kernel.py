@@ -85,6 +85,16 @@ def bad_day(tmp_path_factory):
     tel.loc[tel.index[rng.integers(0, n, 300)], "distance"] = np.nan
     tel.loc[tel.index[rng.integers(0, n, 200)], "speed"] = np.nan
     tel.loc[tel.index[rng.integers(0, n, 200)], "drive_current"] = np.nan
+    # infinite values (a division by zero upstream): held or skipped like NaN
+    for col, bad in (
+        ("distance", np.inf),
+        ("speed", np.inf),
+        ("lat", -np.inf),
+        ("heading", np.inf),
+        ("battery_current", np.inf),
+        ("drive_current", -np.inf),
+    ):
+        tel.loc[tel.index[rng.integers(0, n, 40)], col] = bad
     third = n // 3
     tel.loc[tel.index[third : third + 4000], "route_id"] = "X-99"
     tel.loc[tel.index[2 * third : 2 * third + 3000], "route_id"] = ""

@@ -49,6 +49,28 @@ def test_gps_held_through_nan_and_heading_wrapped():
     assert c.counters.gps_held == 1 and c.counters.heading_held == 1 and c.repaired
 
 
+@pytest.mark.parametrize("bad", [math.inf, -math.inf])
+def test_infinite_values_are_held_like_nan(bad):
+    """A sensor that reports inf (a division by zero upstream, a broken parser) is a missing
+    value: position, heading, speed and odometer are held or integrated, the power of that
+    sample is skipped, and nothing infinite reaches the state or the energies."""
+    c = SampleCleaner()
+    push(c, 0.0, odo=100.0, lat=51.1, lon=5.1, hdg=90.0)
+    push(c, 0.1, odo=101.0, lat=51.1, lon=5.1)
+    e_bat, d = c.battery_energy_j, c.distance_m
+    push(c, 0.2, odo=bad, lat=bad, lon=5.2, hdg=bad, v=bad, ib=bad, idr=bad)
+    assert (c.lat_deg, c.lon_deg, c.heading_deg, c.speed_m_s) == (51.1, 5.1, 90.0, 10.0)
+    assert c.counters.gps_held == 1 and c.counters.heading_held == 1
+    assert c.counters.speed_held == 1 and c.counters.distance_integrated == 1
+    assert c.distance_m == pytest.approx(d + 1.0)  # integrated: 0.5 * (10 + 10) * 0.1
+    assert c.battery_energy_j == e_bat  # the sample's power is unknown: no energy of its own
+    push(c, 0.3, odo=103.0, idr=bad)  # the odometer is trusted again; drive power held
+    assert c.counters.drive_power_missing == 1
+    assert c.distance_m == pytest.approx(d + 2.0)
+    for value in (c.battery_energy_j, c.drive_energy_j, c.aux_energy_j, c.distance_m):
+        assert math.isfinite(value)
+
+
 def test_gap_is_bridged_with_both_ends_and_reported():
     c = SampleCleaner(gap_s=1.0)
     for k in range(5):  # 10 Hz at 60 kW: the feed's rate is known after 4 intervals

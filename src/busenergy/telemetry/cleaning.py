@@ -263,20 +263,20 @@ class SampleCleaner:
                 self._refresh_rate(k)
         self.dt_s = dt
         self.time_s = time_s
-        # position and heading: hold through NaN
-        if lat_deg == lat_deg and lon_deg == lon_deg:
+        # position and heading: hold through NaN or infinite values (x - x is 0 only when finite)
+        if lat_deg - lat_deg == 0.0 and lon_deg - lon_deg == 0.0:
             self.lat_deg = lat_deg
             self.lon_deg = lon_deg
         else:
             c.gps_held += 1
             repaired = True
-        if heading_deg == heading_deg:
+        if heading_deg - heading_deg == 0.0:
             self.heading_deg = heading_deg % 360.0
         else:
             c.heading_held += 1
             repaired = True
         prev_speed = self.speed_m_s
-        if speed_m_s == speed_m_s and speed_m_s > -1e3:
+        if speed_m_s - speed_m_s == 0.0 and speed_m_s > -1e3:
             speed = speed_m_s if speed_m_s > 0.0 else 0.0
             self.speed_m_s = speed
         else:
@@ -285,7 +285,7 @@ class SampleCleaner:
             repaired = True
         # distance: odometer when valid, else integrate speed
         d = self.distance_m
-        if odometer_m == odometer_m:
+        if odometer_m - odometer_m == 0.0:
             if self._odo_offset != self._odo_offset:  # first valid odometer reading
                 self._odo_offset = odometer_m - d
             # after a NaN run the odometer is trusted again (it is better than integration)
@@ -306,10 +306,10 @@ class SampleCleaner:
         # powers and energies
         p_bat = battery_voltage_v * battery_current_a
         self.gap_s = 0.0
-        if p_bat == p_bat:
+        if p_bat - p_bat == 0.0:
             if self.has_drivetrain:
                 p_drv = drive_voltage_v * drive_current_a
-                if p_drv != p_drv:
+                if p_drv - p_drv != 0.0:
                     c.drive_power_missing += 1
                     repaired = True
                     p_drv = self.drive_power_w if self.drive_power_w == self.drive_power_w else 0.0

@@ -315,14 +315,14 @@ static int push(K *k, double t, double lat, double lon, double hdg, double spd, 
     }
     fs[F_DT] = dt;
     fs[F_TIME] = t;
-    if (lat == lat && lon == lon) {
+    if (lat - lat == 0.0 && lon - lon == 0.0) { /* finite: NaN and inf are held */
         fs[F_LAT] = lat;
         fs[F_LON] = lon;
     } else {
         st[C_GPS_HELD] += 1;
         repaired = 1;
     }
-    if (hdg == hdg) {
+    if (hdg - hdg == 0.0) {
         fs[F_HDG] = py_mod(hdg, 360.0);
     } else {
         st[C_HEADING_HELD] += 1;
@@ -330,7 +330,7 @@ static int push(K *k, double t, double lat, double lon, double hdg, double spd, 
     }
     double prev_speed = fs[F_SPEED];
     double speed;
-    if (spd == spd && spd > -1e3) {
+    if (spd - spd == 0.0 && spd > -1e3) {
         speed = spd > 0.0 ? spd : 0.0;
         fs[F_SPEED] = speed;
     } else {
@@ -340,7 +340,7 @@ static int push(K *k, double t, double lat, double lon, double hdg, double spd, 
     }
     double d = fs[F_DIST];
     double d_new;
-    if (odo == odo) {
+    if (odo - odo == 0.0) {
         if (fs[F_ODO_OFF] != fs[F_ODO_OFF]) fs[F_ODO_OFF] = odo - d;
         d_new = odo - fs[F_ODO_OFF];
         if (d_new < d - pf[P_ODO_RESET]) {
@@ -361,11 +361,11 @@ static int push(K *k, double t, double lat, double lon, double hdg, double spd, 
     fs[F_GAP_S] = 0.0;
     int drivetrain = k->pi[PI_DRIVETRAIN] != 0;
     int interval_mean = k->pi[PI_INTERVAL_MEAN] != 0;
-    if (p_bat == p_bat) {
+    if (p_bat - p_bat == 0.0) {
         double p_drv;
         if (drivetrain) {
             p_drv = vd * idr;
-            if (p_drv != p_drv) {
+            if (p_drv - p_drv != 0.0) {
                 st[C_DRIVE_POWER_MISSING] += 1;
                 repaired = 1;
                 p_drv = fs[F_PDRV] == fs[F_PDRV] ? fs[F_PDRV] : 0.0;

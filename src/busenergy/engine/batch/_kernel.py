@@ -489,19 +489,19 @@ def _push(fs, st, pf, pi, dts, t, lat, lon, hdg, spd, odo, vb, ib, vd, idr):  # 
             fs[F_TYP_DT] = window[half] if n % 2 else 0.5 * (window[half - 1] + window[half])
     fs[F_DT] = dt
     fs[F_TIME] = t
-    if lat == lat and lon == lon:
+    if math.isfinite(lat) and math.isfinite(lon):  # NaN and inf are held
         fs[F_LAT] = lat
         fs[F_LON] = lon
     else:
         st[C_GPS_HELD] += 1
         repaired = True
-    if hdg == hdg:
+    if math.isfinite(hdg):
         fs[F_HDG] = hdg % 360.0
     else:
         st[C_HEADING_HELD] += 1
         repaired = True
     prev_speed = fs[F_SPEED]
-    if spd == spd and spd > -1e3:
+    if math.isfinite(spd) and spd > -1e3:
         speed = spd if spd > 0.0 else 0.0
         fs[F_SPEED] = speed
     else:
@@ -509,7 +509,7 @@ def _push(fs, st, pf, pi, dts, t, lat, lon, hdg, spd, odo, vb, ib, vd, idr):  # 
         speed = prev_speed
         repaired = True
     d = fs[F_DIST]
-    if odo == odo:
+    if math.isfinite(odo):
         if fs[F_ODO_OFF] != fs[F_ODO_OFF]:
             fs[F_ODO_OFF] = odo - d
         d_new = odo - fs[F_ODO_OFF]
@@ -529,10 +529,10 @@ def _push(fs, st, pf, pi, dts, t, lat, lon, hdg, spd, odo, vb, ib, vd, idr):  # 
     fs[F_GAP_S] = 0.0
     drivetrain = pi[PI_DRIVETRAIN] != 0
     interval_mean = pi[PI_INTERVAL_MEAN] != 0
-    if p_bat == p_bat:
+    if math.isfinite(p_bat):
         if drivetrain:
             p_drv = vd * idr
-            if p_drv != p_drv:
+            if not math.isfinite(p_drv):
                 st[C_DRIVE_POWER_MISSING] += 1
                 repaired = True
                 p_drv = fs[F_PDRV] if fs[F_PDRV] == fs[F_PDRV] else 0.0
