@@ -754,6 +754,14 @@ def _text_arrow(values: Any) -> pa.Array:
         if isinstance(values, pa.ChunkedArray):
             values = values.combine_chunks()
         if pa.types.is_dictionary(values.type):
+            if pa.types.is_string(values.type.value_type):
+                # strip the few distinct values, then spread them over the rows: the same
+                # strings as casting first and stripping every row (a Parquet file's text
+                # columns are dictionary encoded: a day of 10 Hz rows, a handful of ids)
+                spread: pa.Array = pc.take(
+                    pc.utf8_trim_whitespace(values.dictionary), values.indices
+                ).fill_null("")
+                return spread
             values = values.cast(values.type.value_type)
         if not pa.types.is_string(values.type):
             try:

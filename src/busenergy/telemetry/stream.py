@@ -220,6 +220,10 @@ def _vehicle_codes(column: Any) -> tuple[np.ndarray, list[str]]:
     if isinstance(col, pa.ChunkedArray):
         col = col.combine_chunks()
     if pa.types.is_dictionary(col.type):
+        if pa.types.is_string(col.type.value_type):
+            # strip the dictionary's few values, not every row (the same strings)
+            col = pc.take(pc.utf8_trim_whitespace(col.dictionary), col.indices)
+            return arrow_codes(col.fill_null(""))
         col = col.cast(col.type.value_type)
     if not (pa.types.is_string(col.type) or pa.types.is_large_string(col.type)):
         try:
