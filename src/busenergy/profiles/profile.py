@@ -251,15 +251,21 @@ class RouteProfile:
 
     def health(self) -> list[str]:
         """Problems that make the profile unusable; empty when healthy (SYSTEM.md 8)."""
+        return list(self._health)
+
+    @cached_property
+    def _health(self) -> tuple[str, ...]:
+        # worked out once per profile: its arrays are read-only and its fields frozen (the
+        # batch path asks at every trip start of the profile it has in use)
         problems: list[str] = []
         if self.n_points < 2:
             problems.append("fewer than 2 grid points")
-            return problems
+            return tuple(problems)
         for name in ("distance_m", "rci_m_s2", "time_s", "aux_power_w"):
             if not np.all(np.isfinite(getattr(self, name))):
                 problems.append(f"{name} has NaN or infinite values")
         if problems:
-            return problems
+            return tuple(problems)
         steps = np.diff(self.distance_m)
         if np.any(steps <= 0) or not np.allclose(steps, steps[0], rtol=1e-6, atol=1e-9):
             problems.append("distance grid is not uniform and increasing")
@@ -275,7 +281,7 @@ class RouteProfile:
             problems.append("total drive energy per kg is not positive")
         if not (self.mass_kg > 0 and math.isfinite(self.mass_kg)):
             problems.append("mass_kg is not positive")
-        return problems
+        return tuple(problems)
 
     @property
     def healthy(self) -> bool:
