@@ -147,6 +147,9 @@ class _File:
             return
         uniq, local = np.unique(codes, return_inverse=True)
         names = [ids[int(c)] for c in uniq]
+        if len(names) == 1:  # one vehicle in the unit (a bus's own file): no ranks needed
+            self._count_reordered_one(t, names[0])
+            return
         prior = np.array([self._last.get(v, -math.inf) for v in names])
         order = np.argsort(local, kind="stable")  # each vehicle's rows together, in order
         g = local[order]
@@ -168,6 +171,15 @@ class _File:
         top = np.maximum(prior, np.maximum.reduceat(ts, np.flatnonzero(first)))
         for v, m in zip(names, top.tolist(), strict=True):
             self._last[v] = m
+
+    def _count_reordered_one(self, t: np.ndarray, vehicle: str) -> None:
+        """:meth:`_count_reordered` for rows of one vehicle: below the running maximum."""
+        prior = self._last.get(vehicle, -math.inf)
+        run = np.maximum.accumulate(t)
+        below = t < prior
+        below[1:] |= t[1:] < run[:-1]
+        self.reordered += int(below.sum())
+        self._last[vehicle] = max(prior, float(run[-1]))
 
     def file_report(self) -> FileReport:
         return FileReport(self.label, self.rows, self.missing, self.reordered, self.engine)
