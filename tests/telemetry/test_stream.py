@@ -180,3 +180,38 @@ def test_the_columnar_stream_imports_no_pandas(tmp_path: Path) -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == [str(len(a)), "False"]
+
+
+def test_a_dictionary_encoded_parquet_file_of_one_bus_reads_as_the_table(tmp_path: Path) -> None:
+    # (issue 7) the Arrow path strips a dictionary column's values, not its rows, and the
+    # time-order scan of a unit of one vehicle uses a running maximum: both must give what
+    # the pandas reader gives (padded ids, a null id, rows out of order across units)
+    a = make_day("bus1", n_trips=1, dt=1.0, t0=T0)
+    rng = np.random.default_rng(3)
+    idx = np.arange(len(a))
+    swap = rng.choice(len(a) - 40, 30, replace=False)
+    idx[swap], idx[swap + 37] = idx[swap + 37], idx[swap]
+    a = a.iloc[idx].reset_index(drop=True)
+    vid = np.where(np.arange(len(a)) % 3 == 0, " bus1 ", "bus1").astype(object)
+    vid[11] = None
+    route = a["route_id"].astype(str).map(lambda r: f"{r}  ").to_numpy(dtype=object)
+    table = pa.Table.from_pandas(a, preserve_index=False)
+    table = table.set_column(
+        table.schema.get_field_index("vehicle_id"), "vehicle_id",
+        pa.array(vid, pa.string()).dictionary_encode(),
+    ).set_column(
+        table.schema.get_field_index("route_id"), "route_id",
+        pa.array(route, pa.string()).dictionary_encode(),
+    )  # fmt: skip
+    path = tmp_path / "one.parquet"
+    pq.write_table(table, path, row_group_size=500)
+    assert pa.types.is_dictionary(pq.read_schema(path).field("vehicle_id").type)
+    whole = read_telemetry([path])
+    with open_telemetry([path], unit_rows=64, chunk_rows=90) as stream:
+        got = pd.concat([c.frame for c in stream.chunks()], ignore_index=True)
+        columnar = [c for c in stream.chunks(columnar=True)]
+    pd.testing.assert_frame_equal(got, whole.frame)
+    assert set(got["vehicle_id"]) == {"bus1"} and not got["route_id"].str.endswith(" ").any()
+    assert stream.report.reordered == whole.report.reordered > 0
+    assert stream.report.dropped_no_vehicle == whole.report.dropped_no_vehicle == 1
+    assert sum(c.report.rows_kept for c in columnar) == len(whole.frame)

@@ -711,10 +711,10 @@ def arrow_codes(values: Any) -> tuple[npt.NDArray[np.int64], list[str]]:
 
 def _is_empty(values: Any) -> npt.NDArray[np.bool_]:
     """Per row of a string Arrow column: whether it is ``""``."""
-    codes, uniques = arrow_codes(values)
-    if "" not in uniques:
-        return np.zeros(len(codes), dtype=bool)
-    empty: npt.NDArray[np.bool_] = codes == uniques.index("")
+    arr = values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
+    # a comparison per row, not a hash per row (as arrow_codes); a null is not ""
+    hit = pc.equal(arr, pa.scalar("", arr.type)).fill_null(False).cast(pa.uint8())
+    empty: npt.NDArray[np.bool_] = arrow_numbers(hit, np.uint8).astype(bool)
     return empty
 
 
