@@ -274,3 +274,22 @@ def test_active_profile_raises_when_no_profile_is_usable(store: Store, make_prof
         r"unhealthy: measured trip energy is zero",
     ):
         store.active_profile("401-A")
+
+
+def test_profile_health_is_worked_out_once_and_handed_out_as_a_fresh_list(
+    make_profile: Any,
+) -> None:
+    # (issue 7) health() is cached per profile (its fields are frozen, its arrays
+    # read-only): each profile still answers for itself, and a caller may edit its list
+    import dataclasses
+
+    good = make_profile()
+    assert good.health() == [] and good.healthy
+    found = good.health()
+    found.append("edited by the caller")
+    assert good.health() == []
+    bad = dataclasses.replace(good, mass_kg=-1.0)
+    assert bad.health() == ["mass_kg is not positive"] and not bad.healthy
+    assert good.healthy  # the cache is the profile's own
+    with pytest.raises(ValueError):
+        good.rci_m_s2[3] = np.nan  # read-only arrays: the cached answer cannot go stale
