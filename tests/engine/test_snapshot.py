@@ -485,6 +485,18 @@ def test_any_corrupted_byte_is_refused(pos, xor, compress):
         restore_engine(bytes(data), c.routes, RouteProfiles(c.base), None, c.settings, True)
 
 
+@pytest.mark.parametrize("compress", [False, True])
+def test_a_version_field_turned_into_4_is_refused(compress):
+    """The CRC covers the body only: a version 5 snapshot whose version field reads 4 (one
+    flipped bit, hypothesis found it above) must not restore with its bellow state dropped."""
+    c, eng, _, _ = mid()
+    data = bytearray(snapshot_engine(eng, compress=compress))
+    assert struct.unpack_from("<H", data, 4)[0] == FORMAT_VERSION == 5
+    struct.pack_into("<H", data, 4, 4)
+    with pytest.raises(SnapshotError, match="version 4 with version 5's bellow state"):
+        restore_engine(bytes(data), c.routes, RouteProfiles(c.base), None, c.settings, True)
+
+
 @settings(max_examples=60, deadline=None)
 @given(cut=st.integers(0, 10**9))
 def test_any_truncation_is_refused(cut):

@@ -518,7 +518,17 @@ def _restore(
     fresh = engine.get_state()
     old = int(header.get("format_version", FORMAT_VERSION)) < 5
     if old:
-        # (issue 12 point 2) version 4 knew no bellows: the engine's defaults
+        # (issue 12 point 2) version 4 knew no bellows: the engine's defaults; a version 4
+        # header over a body with the bellow state is a corrupted version field (the CRC
+        # covers the body only), never a snapshot to read with the bellows dropped
+        ts_old = header.get("trip")
+        if {"bellows", "bellow_window"} & est.keys() or (
+            isinstance(ts_old, dict) and "bellow" in ts_old
+        ):
+            raise SnapshotError(
+                "engine snapshot malformed: format version 4 with version 5's bellow state "
+                "(a corrupted version field); it cannot be restored, read it again"
+            )
         est = dict(est, bellows=fresh["bellows"], bellow_window=fresh["bellow_window"])
     _expect_keys("engine", est, fresh)
     expected = engine.cleaner.get_state()
