@@ -15,9 +15,9 @@ Two sources of doubt about the trip's final energy, added up:
   remaining reference integrals, s^2 = (psi_rest)^2 P_mass + (aux_rest)^2 P_gain [kWh^2],
   widening each side by z s (``EngineSettings.interval_filter_z``; 0 leaves it out).
 
-Both engines (``engine/vehicle.py`` and the numba kernel ``engine/batch/_kernel.py``)
-compute this inline, operation for operation; :func:`projection_interval` is the
-reference the tests hold them to.
+Both engines (``engine/vehicle.py`` and the batch kernel ``engine/batch/_ckernel.c`` with
+its Python reference ``engine/batch/_kernel.py``) compute this inline, operation for
+operation; :func:`projection_interval` is the reference the tests hold them to.
 
 Learned where the system runs (:class:`IntervalBook`): each engine records its own
 projection at the first prediction at or past each table point (O(1) per sample); when a
