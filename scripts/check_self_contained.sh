@@ -7,7 +7,8 @@
 #
 # The copy holds the tracked files and any new, not ignored ones (what a commit would hold).
 # It reuses .venv's third-party packages but imports busenergy from the copy (PYTHONPATH;
-# the copy has no compiled modules, so the pure-Python hot path runs). With
+# the copy has the compiled C batch kernel but not the mypyc modules, so the pure-Python
+# per-sample hot path runs). With
 # BUSENERGY_SELF_CONTAINED=1, tests/conftest.py refuses to start unless that is so and
 # fails the run if any test is skipped. KEEP=1 keeps the copy.
 set -euo pipefail
@@ -19,6 +20,12 @@ work=$(mktemp -d "${TMPDIR:-/tmp}/busenergy-clone.XXXXXX")
 copy=$work/busenergy
 mkdir "$copy"
 git ls-files -z --cached --others --exclude-standard | xargs -0 cp --parents -t "$copy"
+# the batch kernel is a C extension that `make install` builds into src/ (an editable
+# install), as a user's clone has it after its own install: the copy takes it (the mypyc
+# hot path stays out, so its .py source is what the copy tests)
+for so in src/busenergy/engine/batch/_ckernel*.so; do
+  if [ -e "$so" ]; then cp "$so" "$copy/$so"; fi
+done
 if [ -e "$work/shared" ]; then echo "check_self_contained: $work/shared exists" >&2; exit 1; fi
 echo "check_self_contained: running the suite in $copy (no ../shared beside it)"
 cd "$copy"
