@@ -579,36 +579,40 @@ class Store:
     def load_interval_state(self, route_id: str) -> str | None:
         """The stored interval state of ``route_id`` (JSON text), or None (issue 12 point 6;
         :class:`busenergy.engine.interval.IntervalBook` checks and decodes it)."""
-        t = schema.interval_states
-        with self._read(f"load the interval of route {route_id}") as conn:
-            value = conn.execute(sa.select(t.c.state).where(t.c.route_id == route_id)).scalar()
-        return None if value is None else str(value)
+        return self._load_state(schema.interval_states, "route_id", route_id, "interval")
 
     def save_interval_state(self, route_id: str, state: str) -> None:
         """Replace the stored interval state of ``route_id``."""
-        t = schema.interval_states
-        with self._write(f"save the interval of route {route_id}") as conn:
-            conn.execute(sa.delete(t).where(t.c.route_id == route_id))
-            conn.execute(
-                sa.insert(t).values(route_id=route_id, state=state, updated_at=self._clock())
-            )
+        self._save_state(schema.interval_states, "route_id", route_id, state, "interval")
 
     # ------------------------------------------------------------------ bellow calibration
     def load_bellow_state(self, vehicle_id: str) -> str | None:
         """The stored bellow calibration of ``vehicle_id`` (JSON text), or None (issue 12
         point 2; :class:`busenergy.engine.bellows.BellowState` checks and decodes it)."""
-        t = schema.bellow_states
-        with self._read(f"load the bellow calibration of vehicle {vehicle_id}") as conn:
-            value = conn.execute(sa.select(t.c.state).where(t.c.vehicle_id == vehicle_id)).scalar()
-        return None if value is None else str(value)
+        return self._load_state(
+            schema.bellow_states, "vehicle_id", vehicle_id, "bellow calibration"
+        )
 
     def save_bellow_state(self, vehicle_id: str, state: str) -> None:
         """Replace the stored bellow calibration of ``vehicle_id``."""
-        t = schema.bellow_states
-        with self._write(f"save the bellow calibration of vehicle {vehicle_id}") as conn:
-            conn.execute(sa.delete(t).where(t.c.vehicle_id == vehicle_id))
+        self._save_state(
+            schema.bellow_states, "vehicle_id", vehicle_id, state, "bellow calibration"
+        )
+
+    def _load_state(self, t: sa.Table, key: str, value: str, what: str) -> str | None:
+        """One JSON state row of a per-route / per-vehicle state table, or None."""
+        owner = key.removesuffix("_id")
+        with self._read(f"load the {what} of {owner} {value}") as conn:
+            state = conn.execute(sa.select(t.c.state).where(t.c[key] == value)).scalar()
+        return None if state is None else str(state)
+
+    def _save_state(self, t: sa.Table, key: str, value: str, state: str, what: str) -> None:
+        """Replace one JSON state row of a per-route / per-vehicle state table."""
+        owner = key.removesuffix("_id")
+        with self._write(f"save the {what} of {owner} {value}") as conn:
+            conn.execute(sa.delete(t).where(t.c[key] == value))
             conn.execute(
-                sa.insert(t).values(vehicle_id=vehicle_id, state=state, updated_at=self._clock())
+                sa.insert(t).values({key: value, "state": state, "updated_at": self._clock()})
             )
 
     # ------------------------------------------------------------------ helpers
