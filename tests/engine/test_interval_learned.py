@@ -184,3 +184,45 @@ def test_interval_file(tmp_path):
         load_interval_file(bad)
     with pytest.raises(InputError, match="cannot read"):
         load_interval_file(tmp_path / "missing.json")
+
+
+def test_a_state_another_process_changed_is_read_again_an_unchanged_one_is_not(
+    tmp_path, monkeypatch
+):
+    """Two books on one store (two group workers): each trip observed starts from the
+    stored state, so neither loses the other's trips; a state nobody else changed is not
+    parsed again, and a change whose save failed is not kept in memory."""
+    from busenergy.engine.interval import RouteInterval
+
+    store = open_store(str(tmp_path / "s.sqlite"))
+    a = _book(store, min_trips=2, window_trips=10)
+    b = _book(store, min_trips=2, window_trips=10)
+    a.observe("R", [1.0] * N)
+    b.observe("R", [2.0] * N)  # b reads a's trip first
+    a.observe("R", [3.0] * N)  # a reads b's
+    assert [e[0] for e in a.routes["R"].window] == [1.0, 2.0, 3.0]
+    assert a.routes["R"].trips_seen == 3
+    parsed = []
+    original = RouteInterval.from_json
+
+    def counted(text, n, w):
+        parsed.append(1)
+        return original(text, n, w)
+
+    monkeypatch.setattr(RouteInterval, "from_json", staticmethod(counted))
+    a.observe("R", [4.0] * N)  # unchanged since a saved it: not parsed
+    assert parsed == []
+    b.observe("R", [5.0] * N)  # changed by a: parsed
+    assert parsed == [1]
+    assert [e[0] for e in b.routes["R"].window] == [1.0, 2.0, 3.0, 4.0, 5.0]
+
+    def failing(route_id, text):
+        raise RuntimeError("store down")
+
+    monkeypatch.setattr(store, "save_interval_state", failing)
+    with pytest.raises(RuntimeError):
+        b.observe("R", [6.0] * N)
+    monkeypatch.undo()
+    b.observe("R", [7.0] * N)  # the unsaved trip 6 is gone, as in the store
+    assert [e[0] for e in b.routes["R"].window] == [1.0, 2.0, 3.0, 4.0, 5.0, 7.0]
+    store.close()

@@ -215,3 +215,65 @@ def test_a_dictionary_encoded_parquet_file_of_one_bus_reads_as_the_table(tmp_pat
     assert stream.report.reordered == whole.report.reordered > 0
     assert stream.report.dropped_no_vehicle == whole.report.dropped_no_vehicle == 1
     assert sum(c.report.rows_kept for c in columnar) == len(whole.frame)
+
+
+def test_read_ahead_keeps_order_raises_where_the_reader_failed_and_stops_with_its_caller():
+    """The replay reads the next chunks in a thread (telemetry/stream.py read_ahead): the
+    caller gets every item in order, the reader's error at the item where it happened,
+    and closing the caller's loop stops the reader (no thread left, the source closed)."""
+    import threading
+
+    from busenergy.telemetry.stream import read_ahead
+
+    assert list(read_ahead(iter(range(50)), depth=2)) == list(range(50))
+
+    def failing():
+        yield 1
+        yield 2
+        raise TelemetryError("file b.parquet cannot be read")
+
+    got = []
+    with pytest.raises(TelemetryError, match="b.parquet"):
+        for x in read_ahead(failing()):
+            got.append(x)
+    assert got == [1, 2]
+
+    closed = []
+
+    def endless():
+        try:
+            i = 0
+            while True:
+                yield i
+                i += 1
+        finally:
+            closed.append(True)
+
+    it = read_ahead(endless(), depth=1)
+    assert [next(it) for _ in range(3)] == [0, 1, 2]
+    it.close()
+    assert closed == [True]
+    assert not [t for t in threading.enumerate() if t.name == "busenergy-read-ahead"]
+    with pytest.raises(ValueError, match="depth"):
+        list(read_ahead(iter([]), depth=0))
+
+
+def test_replay_stream_read_ahead_gives_the_same_trips_and_predictions(tmp_path):
+    """A streamed replay (reader thread) gives what the same rows as one table give."""
+    from busenergy.engine import EngineSettings, replay
+    from busenergy.store.memory import MemoryStore
+    from tests.synth import route_set
+
+    a = make_day("bus1", n_trips=3, dt=0.5, t0=T0)
+    b = make_day("bus2", n_trips=3, dt=0.5, t0=T0 + 100.0, seed=2)
+    frame = pd.concat([a, b]).sort_values("time", kind="stable")
+    path = tmp_path / "day.parquet"
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), path, row_group_size=500)
+    routes = route_set()
+    with open_telemetry([path], chunk_rows=700) as stream:
+        streamed = replay(stream, routes, MemoryStore(), EngineSettings())
+    whole = replay(read_telemetry([path]), routes, MemoryStore(), EngineSettings())
+    assert len(streamed.trips) == len(whole.trips) >= 4
+    np.testing.assert_allclose(
+        streamed.predictions["projected_kwh"], whole.predictions["projected_kwh"], rtol=1e-12
+    )

@@ -307,6 +307,9 @@ class IntervalBook:
     routes: dict[str, RouteInterval] = field(default_factory=dict)
     #: Messages about refused stored states (the default was used instead).
     problems: list[str] = field(default_factory=list)
+    #: per route, the stored text the cached state was read from or written as: a state
+    #: the store still holds unchanged is not parsed again
+    _texts: dict[str, str] = field(default_factory=dict, repr=False)
 
     def _route(self, route_id: str) -> RouteInterval:
         state = self.routes.get(route_id)
@@ -318,6 +321,7 @@ class IntervalBook:
         if text is not None:
             try:
                 state = RouteInterval.from_json(text, n, self.window_trips)
+                self._texts[route_id] = text
             except ValueError as exc:
                 self.problems.append(
                     f"interval of route {route_id!r} refused, the default band is used until "
@@ -345,11 +349,17 @@ class IntervalBook:
         and store the route's state."""
         if not self.learned:
             return
-        if getattr(self.store, "load_interval_state", None) is not None:
+        load = getattr(self.store, "load_interval_state", None)
+        if load is not None and (
+            route_id not in self.routes or load(route_id) != self._texts.get(route_id)
+        ):
             # the stored state is the truth: another process on the same store (a group
             # worker) may have learned from trips since this one cached it
             self.routes.pop(route_id, None)
+            self._texts.pop(route_id, None)
         state = self._route(route_id)
+        # changed from here on: the text matches again only once the change is stored
+        self._texts.pop(route_id, None)
         errors = tuple(float(e) for e in errors_pct)
         lo, hi, calibrated = self.tables(route_id)
         rate = self.adapt_rate
@@ -372,7 +382,9 @@ class IntervalBook:
         state.recalibrate()
         save = getattr(self.store, "save_interval_state", None)
         if save is not None:
-            save(route_id, state.to_json())
+            text = state.to_json()
+            save(route_id, text)
+            self._texts[route_id] = text
 
 
 def load_interval_file(path: Any) -> dict[str, Any]:

@@ -84,6 +84,17 @@ class RouteProfiles:
         """Forget the cached profile of a route (it was updated)."""
         self._cache.pop(route_id, None)
 
+    def adopt(self, route_id: str, profile: RouteProfile) -> None:
+        """Use ``profile``, just stored as the route's newest updated profile, for its next
+        trips without reading it back: what :meth:`active` would load and choose (a healthy
+        updated profile is preferred and skips nothing; the store keeps its arrays as
+        float64, so the numbers are the same). Anything else is read again."""
+        if not self.use_updated or profile.kind != "updated" or profile.health():
+            self.invalidate(route_id)
+            return
+        context = self._context(route_id, profile)
+        self._cache[route_id] = ActiveProfile(profile, profile.kind, profile.lookup(), (), context)
+
     def _load(self, route_id: str) -> ActiveProfile | None:
         store = self.store
         if store is None:
@@ -206,6 +217,10 @@ class Learner:
         #: Updates made when a trip was seen again, lost before with the process (or a
         #: store failure) between storing the trip and storing the update [1].
         self.redone_updates = 0
+        #: The trip profiles this learner stored that are still pending, by trip id: an
+        #: update takes them from here instead of reading and decoding them back (the
+        #: store still says which are pending)
+        self._saved: dict[str, RouteProfile] = {}
 
     def new_trip_id(self, vehicle_id: str, route_id: str, start_time_s: float) -> str:
         """The id of a trip starting now: the stored trip's when the store already holds a
@@ -260,6 +275,7 @@ class Learner:
                 flags.add("profile_updated")
             return replace(summary, flags=";".join(sorted(flags)))
         if tp is not None:
+            self._saved[summary.trip] = tp
             if self._post_process(summary.route_id, tp.mass_kg):
                 flags.add("profile_updated")
             summary = replace(summary, flags=";".join(sorted(flags)))
@@ -297,19 +313,41 @@ class Learner:
         route_id = summary.route_id
         if not route_id:
             return False
-        pending = self.store.pending_trip_profiles(route_id)
-        if len(pending) < self.trips_per_update or pending[-1][0] != summary.trip:
+        pending = self._pending_ids(route_id)
+        if len(pending) < self.trips_per_update or pending[-1] != summary.trip:
             return False
         mass_kg = tp.mass_kg if tp is not None else summary.mass_kg
         self.redone_updates += 1
         return self._post_process(route_id, mass_kg)
 
+    def _pending_ids(self, route_id: str) -> list[str]:
+        """Ids of the route's pending trip profiles, oldest first, through the store's
+        optional ``pending_trip_ids(route_id)`` (no profile decoded); the ones this learner
+        holds that are no longer pending (consumed by another process) are forgotten."""
+        find = getattr(self.store, "pending_trip_ids", None)
+        if find is None:
+            ids = [trip_id for trip_id, _ in self.store.pending_trip_profiles(route_id)]
+        else:
+            ids = [str(trip_id) for trip_id in find(route_id)]
+        pending = set(ids)
+        for trip_id in [
+            t for t, p in self._saved.items() if p.route_id == route_id and t not in pending
+        ]:
+            del self._saved[trip_id]
+        return ids
+
     def _post_process(self, route_id: str, mass_kg: float) -> bool:
-        pending = self.store.pending_trip_profiles(route_id)
-        if len(pending) < self.trips_per_update:
+        ids = self._pending_ids(route_id)
+        if len(ids) < self.trips_per_update:
             return False
-        chosen = pending[-self.trips_per_update :]
-        ids = [trip_id for trip_id, _ in pending]
+        held = [(t, self._saved.get(t)) for t in ids[-self.trips_per_update :]]
+        chosen: list[tuple[str, RouteProfile]] = [(t, p) for t, p in held if p is not None]
+        if len(chosen) < len(held):  # stored by another process (or run): read them
+            pending = self.store.pending_trip_profiles(route_id)
+            if len(pending) < self.trips_per_update:
+                return False
+            chosen = pending[-self.trips_per_update :]
+            ids = [trip_id for trip_id, _ in pending]
         current = self.profiles.active(route_id)
         # (issue 12 point 1) RCI is per kg of real mass: the update averages it as it is,
         # and its reference mass is the weighted mean of the previous profile's and the
@@ -334,8 +372,14 @@ class Learner:
         if problems:
             self.failed_updates += 1
             self.store.consume_trip_profiles(route_id, ids)
+            self._forget(ids)
             return False
         self.store.save_updated_profile(profile, ids)
-        self.profiles.invalidate(route_id)
+        self._forget(ids)
+        self.profiles.adopt(route_id, profile)
         self.updates += 1
         return True
+
+    def _forget(self, consumed: list[str]) -> None:
+        for trip_id in consumed:
+            self._saved.pop(trip_id, None)

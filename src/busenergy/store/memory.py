@@ -76,6 +76,9 @@ class MemoryStore:
     def pending_trip_profiles(self, route_id: str) -> list[tuple[str, RouteProfile]]:
         return list(self.pending.get(route_id, []))
 
+    def pending_trip_ids(self, route_id: str) -> list[str]:
+        return [trip for trip, _ in self.pending.get(route_id, [])]
+
     def save_updated_profile(self, profile: RouteProfile, consumed_trips: list[str]) -> None:
         self.profiles[(profile.route_id, "updated")] = profile
         left = [p for p in self.pending.get(profile.route_id, []) if p[0] not in consumed_trips]

@@ -567,6 +567,17 @@ class Store:
             out.append((row.trip, _decode_profile(row, route_id, "trip", label)))
         return out
 
+    def pending_trip_ids(self, route_id: str) -> list[str]:
+        """The trips of :meth:`pending_trip_profiles`, oldest first, without their profiles."""
+        t = schema.trip_profiles
+        query = (
+            sa.select(t.c.trip)
+            .where(t.c.route_id == route_id, t.c.consumed == sa.false())
+            .order_by(t.c.id)
+        )
+        with self._read("list pending trip profiles") as conn:
+            return [str(trip) for trip in conn.execute(query).scalars()]
+
     def consume_trip_profiles(self, route_id: str, consumed_trips: list[str]) -> None:
         """Mark trip profiles consumed without storing a profile (their average was unusable).
 
