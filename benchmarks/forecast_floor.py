@@ -1,0 +1,433 @@
+"""Issue 12: how much of the error at 25/50/90 % can any forecast remove? (the floor)
+
+    python benchmarks/forecast_floor.py [--cases NAME,...] [--cache DIR] [--plot PNG]
+                                        [--lambdas L,L,...]
+
+Per case: simulate training days and held-out days with :func:`busenergy.sim.simulate_fleet`
+(telemetry and the simulator's per-trip truth, cached under ``--cache``), build the base
+profiles from the training days, replay them with learning on (the batch engine, main's
+defaults), then replay the held-out days on the store the training left, as ``busenergy
+evaluate --compare`` does for ours. For every complete held-out trip and each point p of
+:data:`POINTS` (the first prediction at or past p of the distance) the remaining energy
+R = final - measured so far is predicted three ways; the table gives mean |R - forecast|
+in % of the trip's final energy, per case and point:
+
+- **ours**: the engine's projection (measured so far + its remainder);
+- **telemetry**: the best linear predictor of R from what the engine sees at p
+  (:data:`TELEMETRY_FEATURES`: ours' remainder, drive and auxiliary energy so far, time so
+  far, the mass filter, the aux gain, the ambient temperature, the departure hour),
+  fitted leave-one-trip-out on the case's other held-out trips of the same direction;
+- **oracle**: the same, also told the hidden persistent factors the simulator drew for the
+  trip (:data:`ORACLE_FEATURES`: the driver's aggressiveness of that bus-day, the trip's
+  mean passenger count, its departure mass, its mean ambient temperature, its demand
+  factor). What no such predictor explains is the trip's own signals, queues, dwell times,
+  boarding and compressor cycles still ahead: draws of the simulator no telemetry can know.
+
+Both fits are ridge regressions (:func:`fit_loo`) of ours' residual R - R_ours on the
+standardised features, so that a fit with nothing to learn falls back to ours; their
+penalty is chosen on the training cases only (:data:`TRAINING`, the grid printed first)
+and then used unchanged on the held-out cases (:data:`HELD_OUT`: the seeds, routes and
+seasons of the README's held-out table; nothing is tuned on them). The oracle's error is
+a floor for linear forecasts from these factors (a non-linear one could go lower; a
+predictor from telemetry cannot know the factors at all): where ours is near it, no
+better estimator of the same kind can gain much. The telemetry column says how much a
+better estimator from the same inputs could still gain over ours.
+
+Cases ``route:seed:train_start:eval_start[:train_buses:train_days:eval_buses:eval_days:
+eval_seed]`` (default 2 x 3 training and 3 x 6 held-out bus-days, eval seed = seed + 1000).
+``--plot`` draws the held-out means per point (docs/forecast-floor.png).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from busenergy.engine import EngineSettings, build_profile, replay
+from busenergy.routes import load_routes
+from busenergy.sim import FleetConfig, simulate_fleet
+from busenergy.sim.cli import ROUTE_PAIRS, routes_for_geometries
+from busenergy.sim.vehicles import get_bus_type
+from busenergy.store import open_store
+from busenergy.telemetry import table_from_frame
+
+POINTS = (0.0, 0.25, 0.5, 0.9)
+#: Training cases (bench_accuracy.py's, with the ridge penalty chosen on them).
+CASES: dict[str, str] = {
+    "401s3-jan": "401:3:2026-01-19:2026-01-22",
+    "401s7-jul": "401:7:2026-01-19:2026-07-15",
+    "401s7-apr": "401:7:2026-01-19:2026-04-15",
+    "BTs8-apr": "BT:8:2026-01-19:2026-04-15",
+    "CNSs7-jan": "CNS-130:7:2026-01-19:2026-01-22",
+    # held out: the README's held-out seeds, routes and seasons (nothing chosen on them)
+    "BTs61-jul": "BT:61:2026-01-19:2026-07-15:2:3:3:6:62",
+    "401s5-apr": "401:5:2026-01-19:2026-04-15:2:3:3:6:6",
+    "CNSs71-jan": "CNS-130:71:2026-01-19:2026-01-22:2:3:3:6:72",
+}
+TRAINING = ("401s3-jan", "401s7-jul", "401s7-apr", "BTs8-apr", "CNSs7-jan")
+HELD_OUT = ("BTs61-jul", "401s5-apr", "CNSs71-jan")
+#: What the engine sees at the point (columns of :func:`point_records`).
+TELEMETRY_FEATURES = ("r_ours", "drive_so_far", "aux_so_far", "elapsed_s", "mass_kg",
+                      "aux_gain", "ambient_c", "hour")  # fmt: skip
+#: ... and what the simulator drew for the trip and the engine cannot see.
+ORACLE_FEATURES = TELEMETRY_FEATURES + (
+    "aggressiveness", "passengers", "departure_mass_kg", "trip_ambient_c", "load_factor",
+)  # fmt: skip
+#: Ridge penalties tried on the training cases [1].
+LAMBDAS = (0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+#: Columns of the table: ours, the two fits, the oracle in-sample, the spread of R [%].
+_COLS = ("ours", "telemetry", "oracle", "in_sample", "spread")
+_PRED = ("time", "progress", "projected_kwh", "measured_kwh", "drive_measured_kwh",
+         "aux_measured_kwh", "mass_kg", "aux_gain")  # fmt: skip
+
+
+def simulate(
+    route: str, start: str, days: int, buses: int, seed: int, cache: Path
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(telemetry, truth) of a fleet on ``route``'s pair, cached as parquet in ``cache``."""
+    stem = cache / f"{route}-{start}-{days}d-{buses}b-s{seed}"
+    tel_p, tru_p = stem.with_suffix(".telemetry.parquet"), stem.with_suffix(".truth.parquet")
+    if tel_p.exists() and tru_p.exists():
+        return pd.read_parquet(tel_p), pd.read_parquet(tru_p)
+    pair = ROUTE_PAIRS[route]
+    cfg = FleetConfig(
+        routes=tuple(pair.geometries().values()),
+        n_buses=buses,
+        n_days=days,
+        start_date=start,
+        seed=seed,
+        weather=pair.weather(seed),
+        utc_offset_h=pair.utc_offset_h,
+        vehicle_prefix=f"bus{seed}-",
+    )
+    res = simulate_fleet(cfg)
+    tel = res.telemetry
+    tel = tel.assign(vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str))
+    cache.mkdir(parents=True, exist_ok=True)
+    tel.to_parquet(tel_p)
+    res.truth.to_parquet(tru_p)
+    return tel, res.truth
+
+
+class PointRows:
+    """``on_rows`` collector: per trip, the first prediction at or past each of
+    :data:`POINTS` (the columns of ``_PRED`` and the vehicle)."""
+
+    def __init__(self) -> None:
+        self.got: dict[tuple[str, float], dict[str, Any]] = {}
+
+    def rows(self, batch: Any) -> None:
+        frame = batch.to_pandas() if hasattr(batch, "to_pandas") else pd.DataFrame(batch)
+        if frame.empty:
+            return
+        for p in POINTS:
+            hit = frame[frame["progress"] >= p]
+            if hit.empty:
+                continue
+            first = hit.groupby("trip", sort=False).head(1)
+            for rec in first.to_dict("records"):
+                key = (str(rec["trip"]), p)
+                if key not in self.got:
+                    self.got[key] = {k: rec[k] for k in (*_PRED, "vehicle_id")}
+
+
+def match_truth(trips: pd.DataFrame, truth: pd.DataFrame, tol_s: float = 120.0) -> pd.Series:
+    """Index into ``truth`` of each engine trip (same vehicle, start within ``tol_s``), -1
+    where none is [1]."""
+    out = np.full(len(trips), -1, dtype=np.int64)
+    for k, (vid, t0) in enumerate(zip(trips["vehicle_id"], trips["start_time"], strict=True)):
+        cand = truth.index[truth["vehicle_id"].astype(str) == str(vid)]
+        if len(cand) == 0:
+            continue
+        dt = np.abs(truth.loc[cand, "start_time"].to_numpy() - float(t0))
+        i = int(np.argmin(dt))
+        if dt[i] <= tol_s:
+            out[k] = int(cand[i])
+    return pd.Series(out, index=trips.index)
+
+
+def point_records(
+    trips: pd.DataFrame, points: dict[tuple[str, float], dict[str, Any]],
+    truth: pd.DataFrame, telemetry: pd.DataFrame, utc_offset_h: float = 0.0,
+) -> pd.DataFrame:  # fmt: skip
+    """One row per scored held-out trip and point: the target R, ours and the features.
+
+    Scored: complete, not fed by a charger, final energy at least half the normative one
+    (as bench_accuracy.py's score), and matched to a truth row.
+    """
+    ok = (trips["status"] == "complete") & ~trips["flags"].fillna("").str.contains("charging")
+    ok &= trips["measured_kwh"].abs() >= 0.5 * trips["normative_kwh"].abs()
+    trips = trips[ok].copy()
+    trips["truth"] = match_truth(trips, truth)
+    trips = trips[trips["truth"] >= 0]
+    amb = {
+        str(v): (g["time"].to_numpy(), g["ambient_temperature"].to_numpy())
+        for v, g in telemetry[["vehicle_id", "time", "ambient_temperature"]].groupby("vehicle_id")
+    }
+    recs = []
+    for t in trips.itertuples():
+        tr = truth.loc[int(t.truth)]
+        final = float(t.measured_kwh)
+        for p in POINTS:
+            r = points.get((str(t.trip), p))
+            if r is None:
+                continue
+            tt, aa = amb[str(r["vehicle_id"])]
+            i = min(int(np.searchsorted(tt, float(r["time"]))), len(tt) - 1)
+            local_h = (float(t.start_time) / 3600.0 + utc_offset_h) % 24.0
+            recs.append(
+                {
+                    "route_id": t.route_id,
+                    "trip": t.trip,
+                    "point": p,
+                    "final_kwh": final,
+                    "r_kwh": final - float(r["measured_kwh"]),
+                    "r_ours": float(r["projected_kwh"]) - float(r["measured_kwh"]),
+                    "drive_so_far": float(r["drive_measured_kwh"]),
+                    "aux_so_far": float(r["aux_measured_kwh"]),
+                    "elapsed_s": float(r["time"]) - float(t.start_time),
+                    "mass_kg": float(r["mass_kg"]),
+                    "aux_gain": float(r["aux_gain"]),
+                    "ambient_c": float(aa[i]),
+                    "hour": local_h,
+                    "aggressiveness": float(tr["driver_aggressiveness"]),
+                    "passengers": float(tr["mean_passengers"]),
+                    "departure_mass_kg": float(tr["departure_mass_kg"]),
+                    "trip_ambient_c": float(tr["mean_ambient_c"]),
+                    "load_factor": float(tr["load_factor"]),
+                }
+            )
+    return pd.DataFrame(recs)
+
+
+def fit_loo(x: np.ndarray, y: np.ndarray, lam: float, loo: bool = True) -> np.ndarray:
+    """Leave-one-out predictions of ``y`` by ridge regression on ``x``.
+
+    For each i: standardise the columns of x over the other rows (a column constant there
+    is dropped), fit y = b0 + X b minimising sum (y - b0 - X b)^2 + lam |b|^2 (the
+    intercept not penalised) on the other rows, predict row i. With lam -> inf every
+    prediction is the other rows' mean of y.
+
+    Parameters
+    ----------
+    x : ndarray
+        Features, shape (n_rows, n_features), indexed by row then feature.
+    y : ndarray
+        Target, shape (n_rows,).
+    lam : float
+        Ridge penalty on the standardised coefficients [1].
+    loo : bool
+        False: fit on all rows, row i included (in-sample: optimistic, its residuals are
+        a lower bound of what the same model does on new trips).
+
+    Returns
+    -------
+    ndarray
+        Shape (n_rows,): the prediction of each row from the others.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    n = len(y)
+    out = np.full(n, math.nan)
+    if n < 3:
+        return out
+    for i in range(n):
+        keep = np.arange(n) != i if loo else np.ones(n, dtype=bool)
+        xk, yk = x[keep], y[keep]
+        mu = xk.mean(axis=0)
+        sd = xk.std(axis=0)
+        use = sd > 1e-12 * np.maximum(1.0, np.abs(mu))
+        z = (xk[:, use] - mu[use]) / sd[use]
+        ym = yk.mean()
+        k = int(use.sum())
+        beta = np.linalg.solve(z.T @ z + lam * np.eye(k), z.T @ (yk - ym)) if k else np.zeros(0)
+        out[i] = ym + ((x[i, use] - mu[use]) / sd[use]) @ beta
+    return out
+
+
+def floor_table(recs: pd.DataFrame, lam_tel: float, lam_orc: float) -> pd.DataFrame:
+    """Per direction and point: trips and mean |R - forecast| / final [%] for ours, the
+    best linear forecast from telemetry and the oracle (fitted by :func:`fit_loo` on ours'
+    residual, per direction and point)."""
+    rows = []
+    for (route_id, p), g in recs.groupby(["route_id", "point"]):
+        if len(g) < 6:
+            continue
+        y = (g["r_kwh"] - g["r_ours"]).to_numpy()
+        f = g["final_kwh"].abs().to_numpy()
+        e_ours = np.abs(y)
+        e_tel = np.abs(y - fit_loo(g[list(TELEMETRY_FEATURES)].to_numpy(), y, lam_tel))
+        xo = g[list(ORACLE_FEATURES)].to_numpy()
+        e_orc = np.abs(y - fit_loo(xo, y, lam_orc))
+        e_in = np.abs(y - fit_loo(xo, y, lam_orc, loo=False))
+        rows.append(
+            {
+                "route": route_id,
+                "point": p,
+                "trips": len(g),
+                "ours": float(np.mean(e_ours / f) * 100.0),
+                "telemetry": float(np.mean(e_tel / f) * 100.0),
+                "oracle": float(np.mean(e_orc / f) * 100.0),
+                "in_sample": float(np.mean(e_in / f) * 100.0),
+                "spread": float(np.mean(np.abs(g["r_kwh"] - g["r_kwh"].mean()) / f) * 100.0),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def case_means(table: pd.DataFrame) -> pd.DataFrame:
+    """Trip-weighted means of a :func:`floor_table` over its directions, per point [%]."""
+    cols = list(_COLS)
+    w = table.assign(**{c: table[c] * table["trips"] for c in cols})
+    s = w.groupby("point")[["trips", *cols]].sum()
+    return s[cols].div(s["trips"], axis=0).assign(trips=s["trips"]).reset_index()
+
+
+def run_case(spec: str, cache: Path) -> pd.DataFrame:
+    """The :func:`point_records` of one case (simulation cached, replays fresh)."""
+    parts = spec.split(":")
+    route, seed, start, eval_start = parts[0], int(parts[1]), parts[2], parts[3]
+    tb, td, eb, ed = (int(x) for x in (parts[4:8] if len(parts) > 4 else (2, 3, 3, 6)))
+    eseed = int(parts[8]) if len(parts) > 8 else seed + 1000
+    train, _ = simulate(route, start, td, tb, seed, cache)
+    valid, truth = simulate(route, eval_start, ed, eb, eseed, cache)
+    geoms = ROUTE_PAIRS[route].geometries()
+    s = EngineSettings(learning=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        routes_path = Path(tmp) / "routes.toml"
+        routes_for_geometries(
+            list(geoms.values()), routes_path, get_bus_type("18m").chassis.unladen_mass_kg, "18m"
+        )
+        route_set = load_routes(routes_path)
+        train_t = table_from_frame(train, label="train")
+        valid_t = table_from_frame(valid, label="held out")
+        with open_store(f"{tmp}/s.sqlite") as store:
+            for rid in geoms:
+                build_profile(train_t, route_set, rid, store)
+            replay(train_t, route_set, store, s, keep_predictions=False, engine="batch")
+            col = PointRows()
+            res = replay(
+                valid_t, route_set, store, s, on_rows=col.rows, keep_predictions=False,
+                engine="batch",
+            )  # fmt: skip
+    return point_records(res.trips, col.got, truth, valid, ROUTE_PAIRS[route].utc_offset_h)
+
+
+def choose_lambda(recs: Sequence[pd.DataFrame], features: Sequence[str]) -> pd.Series:
+    """Mean LOO error [% of final] over the training cases' directions and points, per
+    penalty of :data:`LAMBDAS`."""
+    out = {}
+    for lam in LAMBDAS:
+        errs = []
+        for r in recs:
+            for _, g in r.groupby(["route_id", "point"]):
+                if len(g) < 6:
+                    continue
+                y = (g["r_kwh"] - g["r_ours"]).to_numpy()
+                e = np.abs(y - fit_loo(g[list(features)].to_numpy(), y, lam))
+                errs.append(float(np.mean(e / g["final_kwh"].abs().to_numpy()) * 100.0))
+        out[lam] = float(np.mean(errs))
+    return pd.Series(out)
+
+
+def plot_floor(summary: pd.DataFrame, path: Path) -> None:
+    """Bars per point: ours, best from telemetry, oracle (held-out means) and the aims."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    aims = {0.0: 6.0, 0.25: 3.0, 0.5: 2.0, 0.9: 0.7}
+    fig, ax = plt.subplots(figsize=(6.4, 3.4), dpi=100)
+    xs = np.arange(len(summary))
+    wid = 0.26
+    for k, (col, label, color) in enumerate(
+        (
+            ("ours", "ours (the engine)", "#1f77b4"),
+            ("telemetry", "best linear forecast from telemetry", "#ff7f0e"),
+            ("oracle", "oracle: also told driver, load, weather", "#7f7f7f"),
+        )
+    ):
+        ax.bar(xs + (k - 1) * wid, summary[col], wid, label=label, color=color)
+    for i, p in enumerate(summary["point"]):
+        ax.hlines(aims[float(p)], i - 1.6 * wid, i + 1.6 * wid, colors="k", linestyles="--")
+    ax.plot([], [], "k--", label="issue 12 aim")
+    ax.set_xticks(xs, [f"at {100 * p:.0f} % of the distance" for p in summary["point"]])
+    ax.set_ylabel("mean |forecast - final| [% of trip]")
+    ax.set_title("Held-out trips (BT Jul, 401 Apr, CNS-130 Jan): error of the trip-end forecast",
+                 fontsize=9)  # fmt: skip
+    ax.legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--cases", default=",".join(TRAINING + HELD_OUT))
+    ap.add_argument("--cache", default="/tmp/floor")
+    ap.add_argument("--plot", default=None, help="PNG path (e.g. docs/forecast-floor.png)")
+    ap.add_argument("--lambdas", default=None, help="tel,oracle: skip choosing them")
+    args = ap.parse_args(argv)
+    cache = Path(args.cache)
+    names = args.cases.split(",")
+    recs: dict[str, pd.DataFrame] = {}
+    for name in names:
+        t0 = time.perf_counter()
+        recs[name] = run_case(CASES.get(name, name), cache)
+        n = recs[name]["trip"].nunique() if len(recs[name]) else 0
+        print(f"case {name}: {n} scored held-out trips ({time.perf_counter() - t0:.0f} s)")
+    if args.lambdas:
+        lam_tel, lam_orc = (float(v) for v in args.lambdas.split(","))
+    else:
+        train = [recs[n] for n in names if n in TRAINING]
+        if not train:
+            raise SystemExit("no training case among --cases: give --lambdas TEL,ORACLE")
+        g_tel = choose_lambda(train, TELEMETRY_FEATURES)
+        g_orc = choose_lambda(train, ORACLE_FEATURES)
+        print("\nridge penalty on the training cases (mean LOO error, % of final):")
+        print(pd.DataFrame({"telemetry": g_tel, "oracle": g_orc}).round(3).to_string())
+        lam_tel, lam_orc = float(g_tel.idxmin()), float(g_orc.idxmin())
+    print(f"penalties used: telemetry {lam_tel:g}, oracle {lam_orc:g}")
+    groups = {"training": [n for n in names if n in TRAINING],
+              "held out": [n for n in names if n not in TRAINING]}  # fmt: skip
+    summaries: dict[str, pd.DataFrame] = {}
+    for label, members in groups.items():
+        if not members:
+            continue
+        print(f"\n{label} cases: mean |R - forecast| [% of the trip's final energy]")
+        print(f"  {'case':>11s} {'direction':>10s} {'point':>5s} {'trips':>5s} "
+              + " ".join(f"{c:>9s}" for c in _COLS))  # fmt: skip
+        per_case = []
+        for name in members:
+            tab = floor_table(recs[name], lam_tel, lam_orc)
+            for r in tab.to_dict("records"):
+                print(f"  {name:>11s} {r['route']:>10s} {r['point']:5.2f} {r['trips']:5d} "
+                      + " ".join(f"{r[c]:9.2f}" for c in _COLS))  # fmt: skip
+            per_case.append(case_means(tab).assign(case=name))
+        allm = pd.concat(per_case)
+        summ = allm.groupby("point")[list(_COLS)].mean().reset_index()
+        summaries[label] = summ
+        print(f"\n  {label}: per case (trip-weighted over directions), then the mean of cases")
+        for r in allm.to_dict("records"):
+            print(f"  {r['case']:>11s} {'':>10s} {r['point']:5.2f} {r['trips']:5.0f} "
+                  + " ".join(f"{r[c]:9.2f}" for c in _COLS))  # fmt: skip
+        for r in summ.to_dict("records"):
+            print(f"  {'mean':>11s} {'':>10s} {r['point']:5.2f} {'':>5s} "
+                  + " ".join(f"{r[c]:9.2f}" for c in _COLS))  # fmt: skip
+    if args.plot and "held out" in summaries:
+        plot_floor(summaries["held out"], Path(args.plot))
+        print(f"\nplot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
