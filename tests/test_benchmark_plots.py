@@ -144,3 +144,70 @@ def test_route_recognition_draws_a_detour_trip(tmp_path):
     out = tmp_path / "detour.png"
     rr.plot_detour(w, truth, out)
     assert _is_png(out)
+
+
+def _ols_loo_residuals(x, y):
+    """Leave-one-out residuals of ordinary least squares with an intercept, from the hat
+    matrix: e_i / (1 - h_ii) (the PRESS residuals; any regression text, e.g. Montgomery,
+    Peck & Vining, *Introduction to Linear Regression Analysis*, 4.3)."""
+    a = np.column_stack([np.ones(len(y)), x])
+    hat = a @ np.linalg.pinv(a)
+    e = y - hat @ y
+    return e / (1.0 - np.diag(hat))
+
+
+def test_floor_fit_loo_is_ordinary_least_squares_without_a_penalty():
+    ff = _load("forecast_floor")
+    rng = np.random.default_rng(12)
+    x = rng.normal(size=(30, 3)) * [1.0, 50.0, 0.01] + [0.0, 1000.0, 3.0]
+    y = x @ [2.0, -0.01, 300.0] + rng.normal(0.0, 0.5, size=30)
+    loo = ff.fit_loo(x, y, lam=1e-10)
+    np.testing.assert_allclose(y - loo, _ols_loo_residuals(x, y), rtol=1e-6, atol=1e-9)
+    # each row left out: its prediction is not its own fit (in-sample residuals are smaller)
+    ins = ff.fit_loo(x, y, lam=1e-10, loo=False)
+    assert np.mean(np.abs(y - ins)) < np.mean(np.abs(y - loo))
+
+
+def test_floor_fit_loo_falls_back_to_the_mean_of_the_other_rows():
+    ff = _load("forecast_floor")
+    y = np.array([1.0, 2.0, 4.0, 8.0])
+    x = np.array([[1.0, 5.0], [2.0, 5.0], [3.0, 5.0], [4.0, 5.0]])  # 2nd column constant
+    pred = ff.fit_loo(x, y, lam=1e12)
+    np.testing.assert_allclose(pred, [(15 - 1) / 3, (15 - 2) / 3, (15 - 4) / 3, (15 - 8) / 3])
+    assert np.isnan(ff.fit_loo(x[:2], y[:2], lam=1.0)).all()  # too few rows to fit
+
+
+def test_floor_oracle_finds_a_hidden_factor_that_telemetry_does_not_see(tmp_path):
+    ff = _load("forecast_floor")
+    rng = np.random.default_rng(7)
+    n = 40
+    recs = pd.DataFrame({c: rng.normal(size=n) for c in ff.ORACLE_FEATURES})
+    recs["aggressiveness"] = rng.uniform(0.0, 1.0, size=n)
+    recs["r_ours"] = 5.0 + rng.normal(0.0, 0.1, size=n)
+    # the remainder ours misses: 1 kWh per unit of the hidden aggressiveness, plus noise
+    recs["r_kwh"] = recs["r_ours"] + 1.0 * recs["aggressiveness"] + rng.normal(0, 0.05, size=n)
+    recs = recs.assign(route_id="R-A", point=0.5, trip=[f"t{i}" for i in range(n)], final_kwh=10.0)
+    tab = ff.floor_table(recs, lam_tel=1.0, lam_orc=1.0)
+    r = tab.iloc[0]
+    assert r["trips"] == n
+    # ours: mean |R - R_ours| / final, in %
+    assert r["ours"] == pytest.approx(np.mean(np.abs(recs["r_kwh"] - recs["r_ours"])) * 10.0)
+    # from telemetry only the mean offset can be learned: about the spread of U(0, 1) / 4
+    assert 2.0 < r["telemetry"] < 3.2
+    # told the factor, the error falls to the noise (mean |N(0, 0.05)| = 0.04 kWh)
+    assert r["oracle"] < 0.8
+    assert r["in_sample"] <= r["oracle"]
+    means = ff.case_means(tab)
+    assert means["trips"].tolist() == [n]
+    out = tmp_path / "floor.png"
+    ff.plot_floor(means, out)
+    assert _is_png(out)
+
+
+def test_floor_trips_match_the_truth_within_120_s():
+    ff = _load("forecast_floor")
+    truth = pd.DataFrame({"vehicle_id": ["b1", "b1", "b2"], "start_time": [1000.0, 5000.0, 1000.0]})
+    trips = pd.DataFrame(
+        {"vehicle_id": ["b1", "b1", "b1", "b3"], "start_time": [1100.0, 4800.0, 5090.0, 1000.0]}
+    )
+    assert ff.match_truth(trips, truth).tolist() == [0, -1, 1, -1]
