@@ -82,9 +82,11 @@ ORACLE_FEATURES = TELEMETRY_FEATURES + (
     "aggressiveness", "passengers", "departure_mass_kg", "trip_ambient_c", "load_factor",
 )  # fmt: skip
 #: Ridge penalties tried on the training cases [1].
-LAMBDAS = (0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
-#: Columns of the table: ours, the two fits, the oracle in-sample, the spread of R [%].
-_COLS = ("ours", "telemetry", "oracle", "in_sample", "spread")
+LAMBDAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+#: Columns of the table [%]: ours; ours plus the other trips' mean residual; the fit from
+#: telemetry (leave one trip out, and leave the trip's whole day out); the oracle (leave one
+#: trip out, and in-sample); the spread of R about its mean.
+_COLS = ("ours", "bias", "telemetry", "tel_days", "oracle", "in_sample", "spread")
 _PRED = ("time", "progress", "projected_kwh", "measured_kwh", "drive_measured_kwh",
          "aux_measured_kwh", "mass_kg", "aux_gain")  # fmt: skip
 
@@ -187,6 +189,7 @@ def point_records(
                 {
                     "route_id": t.route_id,
                     "trip": t.trip,
+                    "date": str(tr["date"]),
                     "point": p,
                     "final_kwh": final,
                     "r_kwh": final - float(r["measured_kwh"]),
@@ -208,7 +211,9 @@ def point_records(
     return pd.DataFrame(recs)
 
 
-def fit_loo(x: np.ndarray, y: np.ndarray, lam: float, loo: bool = True) -> np.ndarray:
+def fit_loo(
+    x: np.ndarray, y: np.ndarray, lam: float, loo: bool = True, groups: np.ndarray | None = None
+) -> np.ndarray:
     """Leave-one-out predictions of ``y`` by ridge regression on ``x``.
 
     For each i: standardise the columns of x over the other rows (a column constant there
@@ -227,6 +232,9 @@ def fit_loo(x: np.ndarray, y: np.ndarray, lam: float, loo: bool = True) -> np.nd
     loo : bool
         False: fit on all rows, row i included (in-sample: optimistic, its residuals are
         a lower bound of what the same model does on new trips).
+    groups : ndarray, optional
+        Shape (n_rows,): a label per row (the trip's service day); row i is then predicted
+        from the rows of the other labels only (leave one group out).
 
     Returns
     -------
@@ -240,7 +248,14 @@ def fit_loo(x: np.ndarray, y: np.ndarray, lam: float, loo: bool = True) -> np.nd
     if n < 3:
         return out
     for i in range(n):
-        keep = np.arange(n) != i if loo else np.ones(n, dtype=bool)
+        if not loo:
+            keep = np.ones(n, dtype=bool)
+        elif groups is not None:
+            keep = groups != groups[i]
+        else:
+            keep = np.arange(n) != i
+        if keep.sum() < 2:
+            continue
         xk, yk = x[keep], y[keep]
         mu = xk.mean(axis=0)
         sd = xk.std(axis=0)
@@ -264,7 +279,10 @@ def floor_table(recs: pd.DataFrame, lam_tel: float, lam_orc: float) -> pd.DataFr
         y = (g["r_kwh"] - g["r_ours"]).to_numpy()
         f = g["final_kwh"].abs().to_numpy()
         e_ours = np.abs(y)
-        e_tel = np.abs(y - fit_loo(g[list(TELEMETRY_FEATURES)].to_numpy(), y, lam_tel))
+        xt = g[list(TELEMETRY_FEATURES)].to_numpy()
+        e_tel = np.abs(y - fit_loo(xt, y, lam_tel))
+        e_day = np.abs(y - fit_loo(xt, y, lam_tel, groups=g["date"].to_numpy()))
+        e_bias = np.abs(y - fit_loo(xt, y, 1e12))
         xo = g[list(ORACLE_FEATURES)].to_numpy()
         e_orc = np.abs(y - fit_loo(xo, y, lam_orc))
         e_in = np.abs(y - fit_loo(xo, y, lam_orc, loo=False))
@@ -274,7 +292,9 @@ def floor_table(recs: pd.DataFrame, lam_tel: float, lam_orc: float) -> pd.DataFr
                 "point": p,
                 "trips": len(g),
                 "ours": float(np.mean(e_ours / f) * 100.0),
+                "bias": float(np.mean(e_bias / f) * 100.0),
                 "telemetry": float(np.mean(e_tel / f) * 100.0),
+                "tel_days": float(np.mean(e_day / f) * 100.0),
                 "oracle": float(np.mean(e_orc / f) * 100.0),
                 "in_sample": float(np.mean(e_in / f) * 100.0),
                 "spread": float(np.mean(np.abs(g["r_kwh"] - g["r_kwh"].mean()) / f) * 100.0),
@@ -291,8 +311,12 @@ def case_means(table: pd.DataFrame) -> pd.DataFrame:
     return s[cols].div(s["trips"], axis=0).assign(trips=s["trips"]).reset_index()
 
 
-def run_case(spec: str, cache: Path) -> pd.DataFrame:
-    """The :func:`point_records` of one case (simulation cached, replays fresh)."""
+def run_case(spec: str, cache: Path, reuse: bool = False) -> pd.DataFrame:
+    """The :func:`point_records` of one case (simulation cached; the replays run afresh
+    and their records are written to ``cache`` too, read back instead with ``reuse``)."""
+    rec_p = cache / ("records-" + spec.replace(":", "_") + ".parquet")
+    if reuse and rec_p.exists():
+        return pd.read_parquet(rec_p)
     parts = spec.split(":")
     route, seed, start, eval_start = parts[0], int(parts[1]), parts[2], parts[3]
     tb, td, eb, ed = (int(x) for x in (parts[4:8] if len(parts) > 4 else (2, 3, 3, 6)))
@@ -318,7 +342,9 @@ def run_case(spec: str, cache: Path) -> pd.DataFrame:
                 valid_t, route_set, store, s, on_rows=col.rows, keep_predictions=False,
                 engine="batch",
             )  # fmt: skip
-    return point_records(res.trips, col.got, truth, valid, ROUTE_PAIRS[route].utc_offset_h)
+    recs = point_records(res.trips, col.got, truth, valid, ROUTE_PAIRS[route].utc_offset_h)
+    recs.to_parquet(rec_p)
+    return recs
 
 
 def choose_lambda(recs: Sequence[pd.DataFrame], features: Sequence[str]) -> pd.Series:
@@ -377,13 +403,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cache", default="/tmp/floor")
     ap.add_argument("--plot", default=None, help="PNG path (e.g. docs/forecast-floor.png)")
     ap.add_argument("--lambdas", default=None, help="tel,oracle: skip choosing them")
+    ap.add_argument("--reuse-records", action="store_true",
+                    help="read the replays' point records from --cache (same engine only)")  # fmt: skip
     args = ap.parse_args(argv)
     cache = Path(args.cache)
     names = args.cases.split(",")
     recs: dict[str, pd.DataFrame] = {}
     for name in names:
         t0 = time.perf_counter()
-        recs[name] = run_case(CASES.get(name, name), cache)
+        recs[name] = run_case(CASES.get(name, name), cache, args.reuse_records)
         n = recs[name]["trip"].nunique() if len(recs[name]) else 0
         print(f"case {name}: {n} scored held-out trips ({time.perf_counter() - t0:.0f} s)")
     if args.lambdas:

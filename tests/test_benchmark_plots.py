@@ -175,6 +175,9 @@ def test_floor_fit_loo_falls_back_to_the_mean_of_the_other_rows():
     pred = ff.fit_loo(x, y, lam=1e12)
     np.testing.assert_allclose(pred, [(15 - 1) / 3, (15 - 2) / 3, (15 - 4) / 3, (15 - 8) / 3])
     assert np.isnan(ff.fit_loo(x[:2], y[:2], lam=1.0)).all()  # too few rows to fit
+    # leave one group out: rows 0, 1 are day a, rows 2, 3 day b; each day from the other's mean
+    pred = ff.fit_loo(x, y, lam=1e12, groups=np.array(["a", "a", "b", "b"]))
+    np.testing.assert_allclose(pred, [6.0, 6.0, 1.5, 1.5])
 
 
 def test_floor_oracle_finds_a_hidden_factor_that_telemetry_does_not_see(tmp_path):
@@ -186,7 +189,10 @@ def test_floor_oracle_finds_a_hidden_factor_that_telemetry_does_not_see(tmp_path
     recs["r_ours"] = 5.0 + rng.normal(0.0, 0.1, size=n)
     # the remainder ours misses: 1 kWh per unit of the hidden aggressiveness, plus noise
     recs["r_kwh"] = recs["r_ours"] + 1.0 * recs["aggressiveness"] + rng.normal(0, 0.05, size=n)
-    recs = recs.assign(route_id="R-A", point=0.5, trip=[f"t{i}" for i in range(n)], final_kwh=10.0)
+    recs = recs.assign(
+        route_id="R-A", point=0.5, trip=[f"t{i}" for i in range(n)], final_kwh=10.0,
+        date=[f"d{i % 4}" for i in range(n)],
+    )  # fmt: skip
     tab = ff.floor_table(recs, lam_tel=1.0, lam_orc=1.0)
     r = tab.iloc[0]
     assert r["trips"] == n
@@ -197,6 +203,8 @@ def test_floor_oracle_finds_a_hidden_factor_that_telemetry_does_not_see(tmp_path
     # told the factor, the error falls to the noise (mean |N(0, 0.05)| = 0.04 kWh)
     assert r["oracle"] < 0.8
     assert r["in_sample"] <= r["oracle"]
+    # the other trips' mean residual alone: about as good as the fit from telemetry
+    assert r["bias"] == pytest.approx(r["telemetry"], abs=0.5)
     means = ff.case_means(tab)
     assert means["trips"].tolist() == [n]
     out = tmp_path / "floor.png"
