@@ -15,7 +15,8 @@ in % of the trip's final energy, per case and point:
 - **ours**: the engine's projection (measured so far + its remainder);
 - **telemetry**: the best linear predictor of R from what the engine sees at p
   (:data:`TELEMETRY_FEATURES`: ours' remainder, drive and auxiliary energy so far, time so
-  far, the mass filter, the aux gain, the ambient temperature, the departure hour),
+  far, the mass filter, the aux gain, the ambient temperature, the departure hour, and
+  how far ours was off at the same point on the bus's previous trip that day),
   fitted leave-one-trip-out on the case's other held-out trips of the same direction;
 - **oracle**: the same, also told the hidden persistent factors the simulator drew for the
   trip (:data:`ORACLE_FEATURES`: the driver's aggressiveness of that bus-day, the trip's
@@ -76,7 +77,7 @@ TRAINING = ("401s3-jan", "401s7-jul", "401s7-apr", "BTs8-apr", "CNSs7-jan")
 HELD_OUT = ("BTs61-jul", "401s5-apr", "CNSs71-jan")
 #: What the engine sees at the point (columns of :func:`point_records`).
 TELEMETRY_FEATURES = ("r_ours", "drive_so_far", "aux_so_far", "elapsed_s", "mass_kg",
-                      "aux_gain", "ambient_c", "hour")  # fmt: skip
+                      "aux_gain", "ambient_c", "hour", "prev_resid")  # fmt: skip
 #: ... and what the simulator drew for the trip and the engine cannot see.
 ORACLE_FEATURES = TELEMETRY_FEATURES + (
     "aggressiveness", "passengers", "departure_mass_kg", "trip_ambient_c", "load_factor",
@@ -189,6 +190,8 @@ def point_records(
                 {
                     "route_id": t.route_id,
                     "trip": t.trip,
+                    "vehicle_id": str(t.vehicle_id),
+                    "start_time": float(t.start_time),
                     "date": str(tr["date"]),
                     "point": p,
                     "final_kwh": final,
@@ -208,7 +211,20 @@ def point_records(
                     "load_factor": float(tr["load_factor"]),
                 }
             )
-    return pd.DataFrame(recs)
+    return add_previous_trip(pd.DataFrame(recs))
+
+
+def add_previous_trip(recs: pd.DataFrame) -> pd.DataFrame:
+    """Column ``prev_resid``: at the same point, ours' residual (R - R_ours) / final of the
+    same bus's previous scored trip that day (known once that trip ended; 0, the mean, for
+    the bus's first trip of the day) [1]."""
+    if recs.empty:
+        return recs.assign(prev_resid=pd.Series(dtype=float))
+    recs = recs.sort_values(["vehicle_id", "date", "point", "start_time"]).copy()
+    resid = (recs["r_kwh"] - recs["r_ours"]) / recs["final_kwh"].abs()
+    prev = resid.groupby([recs["vehicle_id"], recs["date"], recs["point"]]).shift(1)
+    recs["prev_resid"] = prev.fillna(0.0)
+    return recs.sort_index()
 
 
 def fit_loo(

@@ -212,6 +212,25 @@ def test_floor_oracle_finds_a_hidden_factor_that_telemetry_does_not_see(tmp_path
     assert _is_png(out)
 
 
+def test_floor_previous_trip_is_the_same_bus_same_day_same_point():
+    ff = _load("forecast_floor")
+    recs = pd.DataFrame(
+        {
+            "vehicle_id": ["b1", "b1", "b1", "b2", "b1", "b1"],
+            "date": ["d1", "d1", "d1", "d1", "d2", "d1"],
+            "point": [0.5, 0.5, 0.5, 0.5, 0.5, 0.9],
+            "start_time": [100.0, 300.0, 200.0, 150.0, 50.0, 100.0],
+            "r_kwh": [6.0, 5.5, 4.0, 3.0, 2.0, 1.0],
+            "r_ours": [5.0, 5.0, 5.0, 5.0, 5.0, 5.0],
+            "final_kwh": [10.0] * 6,
+        }
+    )
+    out = ff.add_previous_trip(recs)
+    # row 2 (t=200) follows row 0 (t=100): +0.1; row 1 (t=300) follows row 2: -0.1; the
+    # other bus, the other day and the other point start afresh
+    np.testing.assert_allclose(out["prev_resid"], [0.0, -0.1, 0.1, 0.0, 0.0, 0.0])
+
+
 def test_floor_trips_match_the_truth_within_120_s():
     ff = _load("forecast_floor")
     truth = pd.DataFrame({"vehicle_id": ["b1", "b1", "b2"], "start_time": [1000.0, 5000.0, 1000.0]})
