@@ -15,14 +15,23 @@ in % of the trip's final energy, per case and point:
 - **ours**: the engine's projection (measured so far + its remainder);
 - **telemetry**: the best linear predictor of R from what the engine sees at p
   (:data:`TELEMETRY_FEATURES`: ours' remainder, drive and auxiliary energy so far, time so
-  far, the mass filter, the aux gain, the ambient temperature, the departure hour, and
-  how far ours was off at the same point on the bus's previous trip that day),
+  far, the mass filter, the aux gain, the ambient temperature, the departure hour, the
+  mean positive acceleration so far while moving, :func:`accel_sums`: the driver's style;
+  ``--previous-trip`` adds how far ours was off at the same point on the bus's previous
+  trip that day, :func:`add_previous_trip`: measured, it made both fits slightly worse),
   fitted leave-one-trip-out on the case's other held-out trips of the same direction;
 - **oracle**: the same, also told the hidden persistent factors the simulator drew for the
   trip (:data:`ORACLE_FEATURES`: the driver's aggressiveness of that bus-day, the trip's
   mean passenger count, its departure mass, its mean ambient temperature, its demand
   factor). What no such predictor explains is the trip's own signals, queues, dwell times,
   boarding and compressor cycles still ahead: draws of the simulator no telemetry can know.
+
+Further columns: **bias** (ours plus the other trips' mean residual: is ours simply off on
+these days?), **tel_days** (the telemetry fit leaving out the trip's whole service day, so
+that it learns from other days only, as an engine learning from past trips would),
+**in_sample** (the oracle fitted with the trip itself included: optimistic, so the floor
+of this oracle lies between it and the oracle column) and **spread** (mean |R - mean R|:
+the forecast that knows only the direction's mean remainder).
 
 Both fits are ridge regressions (:func:`fit_loo`) of ours' residual R - R_ours on the
 standardised features, so that a fit with nothing to learn falls back to ours; their
@@ -77,7 +86,7 @@ TRAINING = ("401s3-jan", "401s7-jul", "401s7-apr", "BTs8-apr", "CNSs7-jan")
 HELD_OUT = ("BTs61-jul", "401s5-apr", "CNSs71-jan")
 #: What the engine sees at the point (columns of :func:`point_records`).
 TELEMETRY_FEATURES = ("r_ours", "drive_so_far", "aux_so_far", "elapsed_s", "mass_kg",
-                      "aux_gain", "ambient_c", "hour", "prev_resid")  # fmt: skip
+                      "aux_gain", "ambient_c", "hour", "accel_m_s2")  # fmt: skip
 #: ... and what the simulator drew for the trip and the engine cannot see.
 ORACLE_FEATURES = TELEMETRY_FEATURES + (
     "aggressiveness", "passengers", "departure_mass_kg", "trip_ambient_c", "load_factor",
@@ -171,10 +180,9 @@ def point_records(
     trips = trips[ok].copy()
     trips["truth"] = match_truth(trips, truth)
     trips = trips[trips["truth"] >= 0]
-    amb = {
-        str(v): (g["time"].to_numpy(), g["ambient_temperature"].to_numpy())
-        for v, g in telemetry[["vehicle_id", "time", "ambient_temperature"]].groupby("vehicle_id")
-    }
+    cols = ["vehicle_id", "time", "ambient_temperature", "speed"]
+    amb = {str(v): g for v, g in telemetry[cols].groupby("vehicle_id")}
+    acc = {v: accel_sums(g["time"].to_numpy(), g["speed"].to_numpy()) for v, g in amb.items()}
     recs = []
     for t in trips.itertuples():
         tr = truth.loc[int(t.truth)]
@@ -183,8 +191,13 @@ def point_records(
             r = points.get((str(t.trip), p))
             if r is None:
                 continue
-            tt, aa = amb[str(r["vehicle_id"])]
+            g = amb[str(r["vehicle_id"])]
+            tt, aa = g["time"].to_numpy(), g["ambient_temperature"].to_numpy()
             i = min(int(np.searchsorted(tt, float(r["time"]))), len(tt) - 1)
+            i0 = min(int(np.searchsorted(tt, float(t.start_time))), len(tt) - 1)
+            cs_a, cs_n = acc[str(r["vehicle_id"])]
+            n_mov = cs_n[i] - cs_n[i0]
+            accel = (cs_a[i] - cs_a[i0]) / n_mov if n_mov > 0 else 0.0
             local_h = (float(t.start_time) / 3600.0 + utc_offset_h) % 24.0
             recs.append(
                 {
@@ -204,6 +217,7 @@ def point_records(
                     "aux_gain": float(r["aux_gain"]),
                     "ambient_c": float(aa[i]),
                     "hour": local_h,
+                    "accel_m_s2": float(accel),
                     "aggressiveness": float(tr["driver_aggressiveness"]),
                     "passengers": float(tr["mean_passengers"]),
                     "departure_mass_kg": float(tr["departure_mass_kg"]),
@@ -212,6 +226,18 @@ def point_records(
                 }
             )
     return add_previous_trip(pd.DataFrame(recs))
+
+
+def accel_sums(time_s: np.ndarray, speed_m_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative sums for the mean positive acceleration while moving (a drive-style
+    measure from the speed column): (sum of max(dv/dt, 0) [m/s^2], count [1]) over the
+    samples up to and including each index, counting samples at over 1 m/s; both shape
+    (n_samples,), indexed by sample."""
+    dt = np.diff(time_s, prepend=time_s[:1])
+    dv = np.diff(speed_m_s, prepend=speed_m_s[:1])
+    moving = (speed_m_s > 1.0) & (dt > 0.0)
+    a = np.where(moving, np.maximum(dv, 0.0) / np.where(dt > 0.0, dt, 1.0), 0.0)
+    return np.cumsum(a), np.cumsum(moving.astype(np.float64))
 
 
 def add_previous_trip(recs: pd.DataFrame) -> pd.DataFrame:
@@ -284,7 +310,11 @@ def fit_loo(
     return out
 
 
-def floor_table(recs: pd.DataFrame, lam_tel: float, lam_orc: float) -> pd.DataFrame:
+def floor_table(
+    recs: pd.DataFrame, lam_tel: float, lam_orc: float,
+    tel_features: Sequence[str] = TELEMETRY_FEATURES,
+    orc_features: Sequence[str] = ORACLE_FEATURES,
+) -> pd.DataFrame:  # fmt: skip
     """Per direction and point: trips and mean |R - forecast| / final [%] for ours, the
     best linear forecast from telemetry and the oracle (fitted by :func:`fit_loo` on ours'
     residual, per direction and point)."""
@@ -295,11 +325,11 @@ def floor_table(recs: pd.DataFrame, lam_tel: float, lam_orc: float) -> pd.DataFr
         y = (g["r_kwh"] - g["r_ours"]).to_numpy()
         f = g["final_kwh"].abs().to_numpy()
         e_ours = np.abs(y)
-        xt = g[list(TELEMETRY_FEATURES)].to_numpy()
+        xt = g[list(tel_features)].to_numpy()
         e_tel = np.abs(y - fit_loo(xt, y, lam_tel))
         e_day = np.abs(y - fit_loo(xt, y, lam_tel, groups=g["date"].to_numpy()))
         e_bias = np.abs(y - fit_loo(xt, y, 1e12))
-        xo = g[list(ORACLE_FEATURES)].to_numpy()
+        xo = g[list(orc_features)].to_numpy()
         e_orc = np.abs(y - fit_loo(xo, y, lam_orc))
         e_in = np.abs(y - fit_loo(xo, y, lam_orc, loo=False))
         rows.append(
@@ -394,7 +424,7 @@ def plot_floor(summary: pd.DataFrame, path: Path) -> None:
     for k, (col, label, color) in enumerate(
         (
             ("ours", "ours (the engine)", "#1f77b4"),
-            ("telemetry", "best linear forecast from telemetry", "#ff7f0e"),
+            ("telemetry", "best linear forecast from telemetry (other trips)", "#ff7f0e"),
             ("oracle", "oracle: also told driver, load, weather", "#7f7f7f"),
         )
     ):
@@ -402,7 +432,8 @@ def plot_floor(summary: pd.DataFrame, path: Path) -> None:
     for i, p in enumerate(summary["point"]):
         ax.hlines(aims[float(p)], i - 1.6 * wid, i + 1.6 * wid, colors="k", linestyles="--")
     ax.plot([], [], "k--", label="issue 12 aim")
-    ax.set_xticks(xs, [f"at {100 * p:.0f} % of the distance" for p in summary["point"]])
+    ax.set_xticks(xs, ["departure" if p == 0 else f"at {100 * p:.0f} %" for p in summary["point"]])
+    ax.set_xlabel("point of the trip (share of the route's distance)")
     ax.set_ylabel("mean |forecast - final| [% of trip]")
     ax.set_title("Held-out trips (BT Jul, 401 Apr, CNS-130 Jan): error of the trip-end forecast",
                  fontsize=9)  # fmt: skip
@@ -419,8 +450,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cache", default="/tmp/floor")
     ap.add_argument("--plot", default=None, help="PNG path (e.g. docs/forecast-floor.png)")
     ap.add_argument("--lambdas", default=None, help="tel,oracle: skip choosing them")
-    ap.add_argument("--reuse-records", action="store_true",
-                    help="read the replays' point records from --cache (same engine only)")  # fmt: skip
+    ap.add_argument(
+        "--reuse-records",
+        action="store_true",
+        help="read the replays' point records from --cache (same engine only)",
+    )
+    ap.add_argument(
+        "--previous-trip",
+        action="store_true",
+        help="both fits also see the bus's previous trip's residual that day",
+    )
     args = ap.parse_args(argv)
     cache = Path(args.cache)
     names = args.cases.split(",")
@@ -430,14 +469,16 @@ def main(argv: list[str] | None = None) -> None:
         recs[name] = run_case(CASES.get(name, name), cache, args.reuse_records)
         n = recs[name]["trip"].nunique() if len(recs[name]) else 0
         print(f"case {name}: {n} scored held-out trips ({time.perf_counter() - t0:.0f} s)")
+    extra = ("prev_resid",) if args.previous_trip else ()
+    tel_f, orc_f = TELEMETRY_FEATURES + extra, ORACLE_FEATURES + extra
     if args.lambdas:
         lam_tel, lam_orc = (float(v) for v in args.lambdas.split(","))
     else:
         train = [recs[n] for n in names if n in TRAINING]
         if not train:
             raise SystemExit("no training case among --cases: give --lambdas TEL,ORACLE")
-        g_tel = choose_lambda(train, TELEMETRY_FEATURES)
-        g_orc = choose_lambda(train, ORACLE_FEATURES)
+        g_tel = choose_lambda(train, tel_f)
+        g_orc = choose_lambda(train, orc_f)
         print("\nridge penalty on the training cases (mean LOO error, % of final):")
         print(pd.DataFrame({"telemetry": g_tel, "oracle": g_orc}).round(3).to_string())
         lam_tel, lam_orc = float(g_tel.idxmin()), float(g_orc.idxmin())
@@ -453,7 +494,7 @@ def main(argv: list[str] | None = None) -> None:
               + " ".join(f"{c:>9s}" for c in _COLS))  # fmt: skip
         per_case = []
         for name in members:
-            tab = floor_table(recs[name], lam_tel, lam_orc)
+            tab = floor_table(recs[name], lam_tel, lam_orc, tel_f, orc_f)
             for r in tab.to_dict("records"):
                 print(f"  {name:>11s} {r['route']:>10s} {r['point']:5.2f} {r['trips']:5d} "
                       + " ".join(f"{r[c]:9.2f}" for c in _COLS))  # fmt: skip
