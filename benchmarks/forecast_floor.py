@@ -460,6 +460,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="both fits also see the bus's previous trip's residual that day",
     )
+    ap.add_argument(
+        "--hidden",
+        default=None,
+        help="the oracle is told only these of the hidden factors (comma-separated)",
+    )
     args = ap.parse_args(argv)
     cache = Path(args.cache)
     names = args.cases.split(",")
@@ -470,7 +475,13 @@ def main(argv: list[str] | None = None) -> None:
         n = recs[name]["trip"].nunique() if len(recs[name]) else 0
         print(f"case {name}: {n} scored held-out trips ({time.perf_counter() - t0:.0f} s)")
     extra = ("prev_resid",) if args.previous_trip else ()
-    tel_f, orc_f = TELEMETRY_FEATURES + extra, ORACLE_FEATURES + extra
+    hidden = ORACLE_FEATURES[len(TELEMETRY_FEATURES) :]
+    if args.hidden:
+        wrong = sorted(set(args.hidden.split(",")) - set(hidden))
+        if wrong:
+            raise SystemExit(f"unknown --hidden {wrong}; known: {', '.join(hidden)}")
+        hidden = tuple(args.hidden.split(","))
+    tel_f, orc_f = TELEMETRY_FEATURES + extra, TELEMETRY_FEATURES + hidden + extra
     if args.lambdas:
         lam_tel, lam_orc = (float(v) for v in args.lambdas.split(","))
     else:
