@@ -30,8 +30,10 @@ Further columns: **bias** (ours plus the other trips' mean residual: is ours sim
 these days?), **tel_days** (the telemetry fit leaving out the trip's whole service day, so
 that it learns from other days only, as an engine learning from past trips would),
 **in_sample** (the oracle fitted with the trip itself included: optimistic, so the floor
-of this oracle lies between it and the oracle column) and **spread** (mean |R - mean R|:
-the forecast that knows only the direction's mean remainder).
+of this oracle lies between it and the oracle column), **oracle_quad** (the oracle on all
+products of its features as well, :func:`quadratic`: does a fit that bends go lower?) and
+**spread** (mean |R - mean R|: the forecast that knows only the direction's mean
+remainder).
 
 Both fits are ridge regressions (:func:`fit_loo`) of ours' residual R - R_ours on the
 standardised features, so that a fit with nothing to learn falls back to ours; their
@@ -92,11 +94,12 @@ ORACLE_FEATURES = TELEMETRY_FEATURES + (
     "aggressiveness", "passengers", "departure_mass_kg", "trip_ambient_c", "load_factor",
 )  # fmt: skip
 #: Ridge penalties tried on the training cases [1].
-LAMBDAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+LAMBDAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
 #: Columns of the table [%]: ours; ours plus the other trips' mean residual; the fit from
 #: telemetry (leave one trip out, and leave the trip's whole day out); the oracle (leave one
 #: trip out, and in-sample); the spread of R about its mean.
-_COLS = ("ours", "bias", "telemetry", "tel_days", "oracle", "in_sample", "spread")
+_COLS = ("ours", "bias", "telemetry", "tel_days", "oracle", "in_sample", "oracle_quad",
+         "spread")  # fmt: skip
 _PRED = ("time", "progress", "projected_kwh", "measured_kwh", "drive_measured_kwh",
          "aux_measured_kwh", "mass_kg", "aux_gain")  # fmt: skip
 
@@ -310,14 +313,34 @@ def fit_loo(
     return out
 
 
+def quadratic(x: np.ndarray) -> np.ndarray:
+    """The columns of x, then every product x_i x_j (i <= j): a surface that bends.
+
+    Parameters
+    ----------
+    x : ndarray
+        Shape (n_rows, n_features).
+
+    Returns
+    -------
+    ndarray
+        Shape (n_rows, n_features + n_features (n_features + 1) / 2).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    i, j = np.triu_indices(x.shape[1])
+    return np.column_stack([x, x[:, i] * x[:, j]])
+
+
 def floor_table(
     recs: pd.DataFrame, lam_tel: float, lam_orc: float,
     tel_features: Sequence[str] = TELEMETRY_FEATURES,
     orc_features: Sequence[str] = ORACLE_FEATURES,
+    lam_quad: float | None = None,
 ) -> pd.DataFrame:  # fmt: skip
     """Per direction and point: trips and mean |R - forecast| / final [%] for ours, the
     best linear forecast from telemetry and the oracle (fitted by :func:`fit_loo` on ours'
-    residual, per direction and point)."""
+    residual, per direction and point); with ``lam_quad`` also the oracle on
+    :func:`quadratic` features (column ``oracle_quad``)."""
     rows = []
     for (route_id, p), g in recs.groupby(["route_id", "point"]):
         if len(g) < 6:
@@ -332,6 +355,9 @@ def floor_table(
         xo = g[list(orc_features)].to_numpy()
         e_orc = np.abs(y - fit_loo(xo, y, lam_orc))
         e_in = np.abs(y - fit_loo(xo, y, lam_orc, loo=False))
+        e_quad = (
+            np.abs(y - fit_loo(quadratic(xo), y, lam_quad)) if lam_quad is not None else y * np.nan
+        )
         rows.append(
             {
                 "route": route_id,
@@ -343,6 +369,7 @@ def floor_table(
                 "tel_days": float(np.mean(e_day / f) * 100.0),
                 "oracle": float(np.mean(e_orc / f) * 100.0),
                 "in_sample": float(np.mean(e_in / f) * 100.0),
+                "oracle_quad": float(np.mean(e_quad / f) * 100.0),
                 "spread": float(np.mean(np.abs(g["r_kwh"] - g["r_kwh"].mean()) / f) * 100.0),
             }
         )
@@ -393,9 +420,11 @@ def run_case(spec: str, cache: Path, reuse: bool = False) -> pd.DataFrame:
     return recs
 
 
-def choose_lambda(recs: Sequence[pd.DataFrame], features: Sequence[str]) -> pd.Series:
+def choose_lambda(
+    recs: Sequence[pd.DataFrame], features: Sequence[str], bend: bool = False
+) -> pd.Series:
     """Mean LOO error [% of final] over the training cases' directions and points, per
-    penalty of :data:`LAMBDAS`."""
+    penalty of :data:`LAMBDAS` (``bend``: on :func:`quadratic` features)."""
     out = {}
     for lam in LAMBDAS:
         errs = []
@@ -404,7 +433,8 @@ def choose_lambda(recs: Sequence[pd.DataFrame], features: Sequence[str]) -> pd.S
                 if len(g) < 6:
                     continue
                 y = (g["r_kwh"] - g["r_ours"]).to_numpy()
-                e = np.abs(y - fit_loo(g[list(features)].to_numpy(), y, lam))
+                x = g[list(features)].to_numpy()
+                e = np.abs(y - fit_loo(quadratic(x) if bend else x, y, lam))
                 errs.append(float(np.mean(e / g["final_kwh"].abs().to_numpy()) * 100.0))
         out[lam] = float(np.mean(errs))
     return pd.Series(out)
@@ -449,7 +479,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cases", default=",".join(TRAINING + HELD_OUT))
     ap.add_argument("--cache", default="/tmp/floor")
     ap.add_argument("--plot", default=None, help="PNG path (e.g. docs/forecast-floor.png)")
-    ap.add_argument("--lambdas", default=None, help="tel,oracle: skip choosing them")
+    ap.add_argument("--lambdas", default=None, help="TEL,ORACLE,QUAD: skip choosing them")
     ap.add_argument(
         "--reuse-records",
         action="store_true",
@@ -483,17 +513,20 @@ def main(argv: list[str] | None = None) -> None:
         hidden = tuple(args.hidden.split(","))
     tel_f, orc_f = TELEMETRY_FEATURES + extra, TELEMETRY_FEATURES + hidden + extra
     if args.lambdas:
-        lam_tel, lam_orc = (float(v) for v in args.lambdas.split(","))
+        lam_tel, lam_orc, lam_quad = (float(v) for v in args.lambdas.split(","))
     else:
         train = [recs[n] for n in names if n in TRAINING]
         if not train:
-            raise SystemExit("no training case among --cases: give --lambdas TEL,ORACLE")
+            raise SystemExit("no training case among --cases: give --lambdas TEL,ORACLE,QUAD")
         g_tel = choose_lambda(train, tel_f)
         g_orc = choose_lambda(train, orc_f)
+        g_quad = choose_lambda(train, orc_f, bend=True)
         print("\nridge penalty on the training cases (mean LOO error, % of final):")
-        print(pd.DataFrame({"telemetry": g_tel, "oracle": g_orc}).round(3).to_string())
+        grid = pd.DataFrame({"telemetry": g_tel, "oracle": g_orc, "oracle_quad": g_quad})
+        print(grid.round(3).to_string())
         lam_tel, lam_orc = float(g_tel.idxmin()), float(g_orc.idxmin())
-    print(f"penalties used: telemetry {lam_tel:g}, oracle {lam_orc:g}")
+        lam_quad = float(g_quad.idxmin())
+    print(f"penalties used: telemetry {lam_tel:g}, oracle {lam_orc:g}, quadratic {lam_quad:g}")
     groups = {"training": [n for n in names if n in TRAINING],
               "held out": [n for n in names if n not in TRAINING]}  # fmt: skip
     summaries: dict[str, pd.DataFrame] = {}
@@ -505,7 +538,7 @@ def main(argv: list[str] | None = None) -> None:
               + " ".join(f"{c:>9s}" for c in _COLS))  # fmt: skip
         per_case = []
         for name in members:
-            tab = floor_table(recs[name], lam_tel, lam_orc, tel_f, orc_f)
+            tab = floor_table(recs[name], lam_tel, lam_orc, tel_f, orc_f, lam_quad)
             for r in tab.to_dict("records"):
                 print(f"  {name:>11s} {r['route']:>10s} {r['point']:5.2f} {r['trips']:5d} "
                       + " ".join(f"{r[c]:9.2f}" for c in _COLS))  # fmt: skip

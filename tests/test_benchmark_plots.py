@@ -231,6 +231,13 @@ def test_floor_previous_trip_is_the_same_bus_same_day_same_point():
     np.testing.assert_allclose(out["prev_resid"], [0.0, -0.1, 0.1, 0.0, 0.0, 0.0])
 
 
+def test_floor_quadratic_features_are_the_columns_then_their_products():
+    ff = _load("forecast_floor")
+    q = ff.quadratic(np.array([[2.0, 3.0], [1.0, -1.0]]))
+    # x1, x2, x1 x1, x1 x2, x2 x2
+    np.testing.assert_array_equal(q, [[2, 3, 4, 6, 9], [1, -1, 1, -1, 1]])
+
+
 def test_floor_trips_match_the_truth_within_120_s():
     ff = _load("forecast_floor")
     truth = pd.DataFrame({"vehicle_id": ["b1", "b1", "b2"], "start_time": [1000.0, 5000.0, 1000.0]})
