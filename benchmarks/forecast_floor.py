@@ -1,7 +1,8 @@
 """Issue 12: how much of the error at 25/50/90 % can any forecast remove? (the floor)
 
     python benchmarks/forecast_floor.py [--cases NAME,...] [--cache DIR] [--plot PNG]
-                                        [--lambdas L,L,...]
+                                        [--lambdas TEL,ORACLE,QUAD] [--hidden NAME,...]
+                                        [--previous-trip] [--reuse-records]
 
 Per case: simulate training days and held-out days with :func:`busenergy.sim.simulate_fleet`
 (telemetry and the simulator's per-trip truth, cached under ``--cache``), build the base
@@ -9,7 +10,7 @@ profiles from the training days, replay them with learning on (the batch engine,
 defaults), then replay the held-out days on the store the training left, as ``busenergy
 evaluate --compare`` does for ours. For every complete held-out trip and each point p of
 :data:`POINTS` (the first prediction at or past p of the distance) the remaining energy
-R = final - measured so far is predicted three ways; the table gives mean |R - forecast|
+R = final - measured so far is predicted in several ways; the table gives mean |R - forecast|
 in % of the trip's final energy, per case and point:
 
 - **ours**: the engine's projection (measured so far + its remainder);
@@ -39,10 +40,11 @@ Both fits are ridge regressions (:func:`fit_loo`) of ours' residual R - R_ours o
 standardised features, so that a fit with nothing to learn falls back to ours; their
 penalty is chosen on the training cases only (:data:`TRAINING`, the grid printed first)
 and then used unchanged on the held-out cases (:data:`HELD_OUT`: the seeds, routes and
-seasons of the README's held-out table; nothing is tuned on them). The oracle's error is
-a floor for linear forecasts from these factors (a non-linear one could go lower; a
-predictor from telemetry cannot know the factors at all): where ours is near it, no
-better estimator of the same kind can gain much. The telemetry column says how much a
+seasons of the README's held-out table, with the training cases' dates; nothing is tuned
+on them). The oracle's error is a floor for linear forecasts from these factors (the
+oracle_quad column checks one that bends; a predictor from telemetry cannot know the
+factors at all): where ours is near it, no better estimator of the same kind can gain
+much. The telemetry column says how much a
 better estimator from the same inputs could still gain over ours.
 
 Cases ``route:seed:train_start:eval_start[:train_buses:train_days:eval_buses:eval_days:
