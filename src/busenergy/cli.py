@@ -258,7 +258,7 @@ def profile_build(
         if skipped:
             out.print(f"skipped {len(skipped)} unhealthy trips: {skipped}")
         if seed_interval:
-            from busenergy.engine.interval import seed_interval as seed
+            from busenergy.engine.replay import seed_interval as seed
 
             with open_store(store) as st, _open(files) as source:
                 n = seed(

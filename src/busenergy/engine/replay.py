@@ -55,6 +55,7 @@ __all__ = [
     "feed_stream",
     "replay",
     "run_replay",
+    "seed_interval",
     "trips_frame",
 ]
 
@@ -457,3 +458,41 @@ def _drop_length_outliers(records: list[TripFacts]) -> tuple[list[TripFacts], li
         if not k
     ]
     return kept, dropped
+
+
+def seed_interval(
+    table: Any,
+    routes: Any,
+    route_id: str,
+    store: Any,
+    settings: Any = None,
+    engine: str = "sample",
+) -> int:
+    """Seed a route's learned interval from training days (``profile build``): replay
+    ``table`` through the engine on a scratch in-memory store holding only the route's
+    newest base profile from ``store`` (learning on, as in service: the trips are scored
+    as the engine would have scored them), and store the state it learned in ``store``
+    (replacing the route's). Returns the number of trips learned from (0: nothing stored).
+    """
+    import json
+
+    from busenergy.store.memory import MemoryStore
+
+    base = store.load_profile(route_id, "base")
+    if base is None:
+        return 0
+    scratch = MemoryStore()
+    scratch.save_profile(base)
+    run_settings = replace(
+        settings if settings is not None else EngineSettings(), learning=True,
+        interval_learned=True,
+    )  # fmt: skip
+    replay(
+        table, routes, scratch, run_settings, keep_predictions=False, keep_trips=False,
+        engine=engine,
+    )  # fmt: skip
+    text = scratch.load_interval_state(route_id)
+    if text is None:
+        return 0
+    store.save_interval_state(route_id, text)
+    return int(json.loads(json.loads(text)["body"])["trips_seen"])
