@@ -414,12 +414,13 @@ class Store:
         """A trip id unique within the store, also across processes: route-vehicle-n."""
         with self._write(f"allocate a trip id for vehicle {vehicle_id}") as conn:
             result = conn.execute(
-                sa.insert(schema.trip_counter).values(
-                    vehicle_id=vehicle_id,
-                    route_id=route_id,
-                    start_time=_float_to_db(start_time),
-                    created_at=self._clock(),
-                )
+                sa.insert(schema.trip_counter),
+                {
+                    "vehicle_id": vehicle_id,
+                    "route_id": route_id,
+                    "start_time": _float_to_db(start_time),
+                    "created_at": self._clock(),
+                },
             )
             pk = result.inserted_primary_key
             if pk is None:  # pragma: no cover - every supported backend returns it
@@ -473,9 +474,11 @@ class Store:
                     tp = schema.trip_profiles
                     conn.execute(sa.delete(tp).where(tp.c.trip == stored.trip))
                     conn.execute(sa.delete(t).where(t.c.trip == stored.trip))
-                conn.execute(sa.insert(t).values(**trip_values))
+                # values as parameters, not in the statement: one cached statement, no
+                # clause built per value (a third of a trip's store time before)
+                conn.execute(sa.insert(t), trip_values)
                 if profile_values is not None:
-                    conn.execute(sa.insert(schema.trip_profiles).values(**profile_values))
+                    conn.execute(sa.insert(schema.trip_profiles), profile_values)
         except StoreError as exc:
             if isinstance(exc.__cause__, IntegrityError):
                 if self._trip_exists(summary.trip):
@@ -623,7 +626,7 @@ class Store:
         with self._write(f"save the {what} of {owner} {value}") as conn:
             conn.execute(sa.delete(t).where(t.c[key] == value))
             conn.execute(
-                sa.insert(t).values({key: value, "state": state, "updated_at": self._clock()})
+                sa.insert(t), {key: value, "state": state, "updated_at": self._clock()}
             )
 
     # ------------------------------------------------------------------ helpers
@@ -633,7 +636,7 @@ class Store:
         return values
 
     def _insert_profile(self, conn: sa.Connection, values: dict[str, Any]) -> int:
-        result = conn.execute(sa.insert(schema.profiles).values(**values))
+        result = conn.execute(sa.insert(schema.profiles), values)
         pk = result.inserted_primary_key
         if pk is None:  # pragma: no cover - every supported backend returns it
             raise StoreError(f"store {self._description} returned no profile id")
