@@ -268,6 +268,11 @@ def load_routes(path: str | Path) -> RouteSet:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise RoutesError(f"cannot read routes file {p}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise RoutesError(
+            f"routes file {p} is not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset "
+            f"{exc.start}); save it as UTF-8 TOML (CONTRACT.md \"Routes file\")"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -485,6 +485,15 @@ def _check_header(label: str, names: list[str]) -> list[str]:
     return [c for c in NAMES if c in names]
 
 
+#: Leading bytes of file formats a ``.csv`` name may hide -> (what it is, what to do).
+_MAGIC: tuple[tuple[bytes, str, str], ...] = (
+    (b"\x1f\x8b", "gzip-compressed", "name it .csv.gz"),
+    (b"PAR1", "a Parquet file", "name it .parquet"),
+    (b"PK\x03\x04", "a zip archive", "unpack it and pass the CSV files inside"),
+    (b"SQLite format 3\x00", "a SQLite database", "export its telemetry to CSV first"),
+)
+
+
 def _read_header(path: Path, label: str, gz: bool) -> list[str]:
     try:
         opener = gzip.open if gz else open
@@ -495,13 +504,28 @@ def _read_header(path: Path, label: str, gz: bool) -> list[str]:
             f"telemetry file {label} cannot be read ({exc}); check that it is a "
             f"{'gzipped ' if gz else ''}CSV file"
         ) from exc
+    for magic, what, todo in _MAGIC:
+        if first.startswith(magic):
+            # a CSV named file that is another format: pyarrow would parse its bytes as
+            # text (a gzip stream once crashed the header parse with a traceback)
+            raise TelemetryError(
+                f"telemetry file {label} is {what}, not {'gzipped ' if gz else ''}CSV text; "
+                f"{todo}"
+            )
     text = first.decode("utf-8-sig", errors="replace").strip("\r\n")
     if not text.strip():
         raise TelemetryError(
             f"telemetry file {label} has no header row; expected a first line naming at "
             "least " + ", ".join(REQUIRED)
         )
-    return [n.strip() for n in next(csv.reader([text]))]
+    try:
+        names = next(csv.reader([text]))
+    except csv.Error as exc:
+        raise TelemetryError(
+            f"telemetry file {label}: its first line is not a CSV header ({exc}); expected "
+            "a line naming at least " + ", ".join(REQUIRED)
+        ) from None
+    return [n.strip() for n in names]
 
 
 def _unique_names(names: list[str]) -> list[str]:
@@ -888,6 +912,8 @@ def _to_float(values: Any) -> tuple[FloatArray, int, str]:
             or pa.types.is_decimal(typ)
         ):
             return arrow_numbers(values.cast(pa.float64())), 0, ""
+        if pa.types.is_timestamp(typ) or pa.types.is_date(typ) or pa.types.is_duration(typ):
+            return _time_seconds(values), 0, ""
         try:
             values = values.cast(pa.string())
         except pa.ArrowException:
@@ -911,6 +937,34 @@ def _to_float(values: Any) -> tuple[FloatArray, int, str]:
     n_bad = int(bad.sum())
     example = str(cells[bad].iloc[0]) if n_bad else ""
     return num, n_bad, example
+
+
+#: Seconds per tick of an Arrow time unit.
+_TICK_S: dict[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+
+
+def _time_seconds(values: Any) -> FloatArray:
+    """An Arrow timestamp, date or duration column as seconds: timestamps and dates since
+    the UNIX epoch (a timestamp without a time zone read as UTC), durations as they are;
+    nulls NaN. A Parquet file's ``time`` is often stored so (pandas' datetime64); read as
+    text it would be NaN in every row and every row dropped [s]."""
+    typ = values.type
+    if pa.types.is_date(typ):
+        days = arrow_numbers(values.cast(pa.date32()).cast(pa.int32()), np.int32)
+        out: FloatArray = np.asarray(days, dtype=np.float64) * _SECONDS_PER_DAY
+        return out
+    if pa.types.is_timestamp(typ) and typ.tz is not None:
+        values = values.cast(pa.timestamp(typ.unit))  # the stored UTC instants
+    ticks = arrow_numbers(values.cast(pa.int64()), np.int64)
+    ticks = np.asarray(ticks)
+    scale = _TICK_S[typ.unit]
+    if ticks.dtype == np.int64:
+        # whole seconds and the rest apart: exact to the tick for any epoch time
+        per_s = int(round(1.0 / scale))
+        whole, rest = np.divmod(ticks, per_s)
+        return whole.astype(np.float64) + rest.astype(np.float64) * scale
+    out = ticks.astype(np.float64) * scale  # with nulls: floats, NaN where null
+    return out
 
 
 def _count_reordered(frame: pd.DataFrame) -> int:
