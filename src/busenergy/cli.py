@@ -22,6 +22,7 @@ from typer.core import TyperGroup
 
 from busenergy.console import UsageFailure, err, out
 from busenergy.console import errors as _errors
+from busenergy.errors import BusEnergyError
 
 #: The live system's commands, which live beside their layers: command -> module whose
 #: ``register(app)`` adds it. They are registered when one of them is run or the command
@@ -184,8 +185,13 @@ def _print_table(table: Table) -> None:
         out.width = width
 
 
-def _check_output(option: str, path: Path | None) -> None:
-    """Reject an output file whose folder does not exist before any work is done."""
+def _check_output(
+    option: str, path: Path | None, inputs: tuple[Path | str | None, ...] = ()
+) -> None:
+    """Reject, before any work is done, an output file whose folder does not exist or
+    that is one of the command's ``inputs`` (telemetry, routes, store, another output): it would
+    replace the data being read (``replay --out day.csv day.csv`` once overwrote the
+    telemetry with its predictions)."""
     if path is None:
         return
     if path.is_dir():
@@ -195,6 +201,16 @@ def _check_output(option: str, path: Path | None) -> None:
             f"{option} {path}: directory {path.parent} does not exist; "
             "create it first or give another path"
         )
+    for given in inputs:
+        if given is None or "://" in str(given):
+            continue
+        src = Path(given)
+        same = path.samefile(src) if path.exists() and src.exists() else None
+        if same or (same is None and path.resolve() == src.resolve()):
+            raise UsageFailure(
+                f"{option} {path} is also an input or output ({src}); writing it would "
+                "replace those data: give another file name"
+            )
 
 
 @profile_app.command("build")
@@ -377,7 +393,7 @@ def profile_map(
         from busenergy.store import open_store
 
         route_set = load_routes(routes)
-        _check_output("--out", out_path)
+        _check_output("--out", out_path, (routes, store))
         with open_store(store, create=False) as st:
             doc = route_energy_map(route_set, st, route, segment_m, mass_kg)
         tmp = out_path.with_name(out_path.name + ".tmp")
@@ -470,7 +486,7 @@ def plan_cmd(
             blocks = [b for b in blocks if b.block_id == block]
             if not blocks:
                 raise UsageFailure(f"--block {block}: not in {schedule or gtfs}")
-        _check_output("--out", out_path)
+        _check_output("--out", out_path, (routes, schedule, gtfs, store))
         used = sorted({leg.route_id for b in blocks for leg in b.legs if leg.is_trip})
         cap = capacity_kwh if capacity_kwh is not None else capacity_of(route_set, used)
         if cap is None:
@@ -646,8 +662,8 @@ def replay_cmd(
             bellow_mass=bellow_mass,
         )
         route_set = load_routes(routes)
-        _check_output("--out", out_path)
-        _check_output("--trips", trips)
+        _check_output("--out", out_path, (*files, routes, store, interval))
+        _check_output("--trips", trips, (*files, routes, store, interval, out_path))
         # the store is opened before the (long) read, so that a bad store fails at once
         with open_store(store) as st, _open(files) as source:
             with (
@@ -834,14 +850,18 @@ def evaluate_cmd(
             route_set.get(rid)
         if utc_offset_h is None:
             utc_offset_h = _routes_utc_offset_h([route_set.get(rid) for rid in ids])
+        if out_dir.exists() and not out_dir.is_dir():
+            raise UsageFailure(f"--out {out_dir} is a file, not a folder; give a folder")
         with _open(files) as source:
             try:
                 train, validation = split_days(
                     source, validation_days=validation_days, utc_offset_h=utc_offset_h
                 )
             except ValueError as exc:
+                if isinstance(exc, BusEnergyError):  # e.g. fewer than 2 days of telemetry
+                    raise
                 raise UsageFailure(f"--utc-offset-h: {exc}") from exc
-            truth_frame = pd.read_csv(truth) if truth is not None else None
+            truth_frame = _read_truth(truth) if truth is not None else None
             fields = _interval_fields(interval) or {"interval_learned": interval_learned}
             settings = EngineSettings(
                 estimator=estimator,
@@ -874,6 +894,22 @@ def evaluate_cmd(
         for table in direction_tables(result):
             out.print(table)
         out.print(f"report: {path}")
+
+
+def _read_truth(path: Path) -> Any:
+    """The simulator's ground-truth CSV (``busenergy simulate``'s truth.csv) as a frame; a
+    file pandas cannot parse (empty, binary, not CSV) is one line, not a traceback."""
+    import pandas as pd
+
+    try:
+        return pd.read_csv(path)
+    except (ValueError, UnicodeDecodeError, pd.errors.ParserError) as exc:
+        # EmptyDataError and ParserError are ValueErrors; their text may hold raw bytes
+        detail = str(exc).splitlines()[0][:120].encode("ascii", "replace").decode()
+        raise UsageFailure(
+            f"--truth {path} is not a CSV file ({detail}); give the truth.csv that "
+            "busenergy simulate writes"
+        ) from None
 
 
 def _compare(
