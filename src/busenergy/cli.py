@@ -826,7 +826,6 @@ def evaluate_cmd(
     with _errors():
         from functools import partial
 
-        import pandas as pd
 
         from busenergy.engine import EngineSettings, build_profile, replay
         from busenergy.engine.replay import ENGINES

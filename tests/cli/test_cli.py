@@ -10,6 +10,7 @@ as it was (CONTRACT.md "Commands").
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import secrets
@@ -632,9 +633,29 @@ def _bad_cases(logs: Logs, tmp: Path, store: Path) -> dict[str, tuple[list[objec
     garbage = tmp / "garbage.sqlite"
     garbage.write_text("not a database\n")
     pred = tmp / "pred.csv"
+    gzipped = tmp / "gzipped.csv"  # a gzipped CSV without its .gz
+    gzipped.write_bytes(gzip.compress(Path(logs.day3).read_bytes()[:20_000]))
+    latin1 = tmp / "latin1.toml"
+    latin1.write_bytes(
+        Path(logs.routes).read_text().replace("T-A", "T-\u00c4", 1).encode("latin-1")
+    )
     rep = ["replay", "--routes", logs.routes, "--store", store, "--out", pred]
     build = ["profile", "build", "--routes", logs.routes, "--store", store]
     return {
+        "gzip named .csv": ([*rep, gzipped], "is gzip-compressed, not CSV text; name it .csv.gz"),
+        "gzip named .csv (build)": ([*build, "--route", "T-A", gzipped], "name it .csv.gz"),
+        "routes not UTF-8": (
+            ["replay", "--routes", latin1, "--store", store, "--out", pred, logs.day3],
+            "is not UTF-8 text (byte 0xc4",
+        ),
+        "trips file is the predictions file": (
+            [*rep, "--trips", pred, logs.day3],
+            "--trips " + str(pred) + " is also an input or output",
+        ),
+        "predictions file is the store": (
+            [*rep[:6], store, logs.day3],
+            "is also an input or output",
+        ),
         "missing column": ([*rep, nospeed], "lacks required columns: speed"),
         "missing file": ([*rep, tmp / "nope.csv"], "nope.csv does not exist"),
         "missing file (build)": ([*build, "--route", "T-A", tmp / "nope.csv"], "does not exist"),
@@ -700,6 +721,11 @@ def _bad_cases(logs: Logs, tmp: Path, store: Path) -> dict[str, tuple[list[objec
 
 
 BAD_CASES = (
+    "gzip named .csv",
+    "gzip named .csv (build)",
+    "routes not UTF-8",
+    "trips file is the predictions file",
+    "predictions file is the store",
     "missing column",
     "missing file",
     "missing file (build)",
@@ -737,6 +763,42 @@ def test_bad_input_exits_2_with_one_line_and_keeps_the_store(
     assert not (tmp_path / "pred.csv").exists()
     assert not list(tmp_path.glob("*.tmp")), "no temporary file left behind"
     assert (tmp_path / "garbage.sqlite").read_text() == "not a database\n"
+
+
+def test_replay_refuses_to_write_over_its_telemetry(logs: Logs, store: Path, tmp_path: Path):
+    """Regression: ``replay --out day.csv day.csv`` replaced the telemetry with its
+    predictions (the CSV is spilled before the output is written, so nothing failed) and
+    stored the day's trips. Expected: exit 2 at once, the file and the store untouched."""
+    day = tmp_path / "day.csv"
+    shutil.copy(logs.day3, day)
+    before, before_bytes = day.read_bytes(), store.read_bytes()
+    for option in ("--out", "--trips"):
+        args = ["--trips", str(day)] if option == "--trips" else []
+        out = tmp_path / "pred.csv" if option == "--trips" else day
+        result = run(
+            "replay", "--routes", logs.routes, "--store", store, "--out", out, *args, day
+        )  # fmt: skip
+        assert result.exit_code == 2, result.output
+        assert f"{option} {day} is also an input or output ({day})" in result.stderr
+        assert day.read_bytes() == before
+        assert store.read_bytes() == before_bytes
+    assert not (tmp_path / "pred.csv").exists()
+
+
+def test_evaluate_with_an_unreadable_truth_file_is_one_line(logs: Logs, tmp_path: Path):
+    """Regression: ``evaluate --truth`` of an empty file ended in pandas' EmptyDataError
+    traceback (exit 1) after the telemetry was read."""
+    truth = tmp_path / "truth.csv"
+    truth.write_text("")
+    result = run(
+        "evaluate", "--routes", logs.routes, "--out", tmp_path / "ev", "--truth", truth,
+        *logs.train, logs.day3,
+    )  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"busenergy: error: --truth {truth} is not a CSV file (No columns to parse from "
+        "file); give the truth.csv that busenergy simulate writes"
+    )
 
 
 def _corrupt(store: Path, route_id: str, kinds: tuple[str, ...]) -> None:

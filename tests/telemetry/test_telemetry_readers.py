@@ -410,3 +410,78 @@ def test_shuffled_and_duplicated_rows_read_back_sorted_and_deduplicated(
     assert table.report.dropped_duplicates == len(extra)
     assert table.report.conflicting_duplicates == 0
     assert table.report.rows_kept == len(BASE)
+
+
+# ------------------------------------------------------------ regressions of the bad-input sweep
+
+
+def _disguised(tmp_path: Path) -> dict[str, tuple[bytes, str]]:
+    """Files named ``.csv`` that are something else: content -> the message's words."""
+    text = minimal_csv(["1,bus1,51.4,5.4,0,1,600,1"]).encode()
+    frame = make_frame(3)
+    frame.to_parquet(tmp_path / "real.parquet")
+    return {
+        "gzip": (gzip.compress(text), r"is gzip-compressed, not CSV text; name it \.csv\.gz"),
+        "parquet": ((tmp_path / "real.parquet").read_bytes(), r"is a Parquet file.*\.parquet"),
+        "zip": (b"PK\x03\x04" + bytes(40), "is a zip archive, not CSV text; unpack it"),
+    }
+
+
+@pytest.mark.parametrize("kind", ["gzip", "parquet", "zip"])
+@pytest.mark.parametrize("reader", ["table", "stream"])
+def test_a_csv_named_file_of_another_format_says_what_it_is(
+    tmp_path: Path, kind: str, reader: str
+) -> None:
+    """Regression: a gzipped CSV named ``.csv`` crashed the header parse with a traceback
+    (csv.Error: new-line character seen in unquoted field), in replay, build and evaluate."""
+    from busenergy.telemetry.stream import open_telemetry
+
+    content, match = _disguised(tmp_path)[kind]
+    path = tmp_path / "day.csv"
+    path.write_bytes(content)
+    with pytest.raises(TelemetryError, match=match):
+        if reader == "table":
+            read_telemetry([path])
+        else:
+            open_telemetry([path]).close()
+
+
+def test_a_first_line_the_csv_module_rejects_is_a_telemetry_error(tmp_path: Path) -> None:
+    """Regression: a header with a bare carriage return inside a quoted name raised
+    csv.Error (a traceback) instead of saying the first line is not a header."""
+    path = tmp_path / "cr.csv"
+    path.write_bytes(b'time,vehicle_id\r"x,y\n1,bus1\n')
+    with pytest.raises(TelemetryError, match="first line is not a CSV header"):
+        read_telemetry([path])
+
+
+@pytest.mark.parametrize(
+    ("arrow_type", "scale"),
+    [("timestamp[ns]", 1e9), ("timestamp[ms, tz=Europe/Amsterdam]", 1e3), ("duration[us]", 1e6)],
+)
+def test_a_parquet_time_column_of_timestamps_is_read_as_seconds(
+    tmp_path: Path, arrow_type: str, scale: float
+) -> None:
+    """Regression: a Parquet ``time`` stored as timestamps (what pandas writes for a
+    datetime64 column) was read as text, NaN in every row: every row dropped, exit 0.
+
+    Expected: the same seconds as the float file, to the tick (UNIX epoch; a timestamp
+    with a time zone is its UTC instant)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    frame = make_frame(20)
+    ticks = np.round(frame["time"].to_numpy() * scale).astype(np.int64)
+    unit = arrow_type.split("[")[1].split(",")[0].rstrip("]")
+    if arrow_type.startswith("timestamp"):
+        tz = arrow_type.split("tz=")[1].rstrip("]") if "tz=" in arrow_type else None
+        typ = pa.timestamp(unit, tz=tz)
+    else:
+        typ = pa.duration(unit)
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    table = table.set_column(0, "time", pa.array(ticks, pa.int64()).cast(typ))
+    pq.write_table(table, tmp_path / "ts.parquet")
+    got = read_telemetry([tmp_path / "ts.parquet"])
+    assert got.report.dropped_bad_time == 0 and not got.report.unparseable
+    np.testing.assert_allclose(got.frame["time"], ticks / scale, rtol=0, atol=0.5 / scale)
+    assert got.frame["time"].iloc[0] == pytest.approx(1_700_000_000.0, abs=1e-3)

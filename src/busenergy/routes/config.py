@@ -265,13 +265,13 @@ def load_routes(path: str | Path) -> RouteSet:
     """Read a routes file; :class:`RoutesError` says what is wrong and where."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Notepad) is not TOML
     except OSError as exc:
         raise RoutesError(f"cannot read routes file {p}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
         raise RoutesError(
             f"routes file {p} is not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset "
-            f"{exc.start}); save it as UTF-8 TOML (CONTRACT.md \"Routes file\")"
+            f'{exc.start}); save it as UTF-8 TOML (CONTRACT.md "Routes file")'
         ) from None
     try:
         data = tomllib.loads(text)

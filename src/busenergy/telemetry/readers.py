@@ -509,8 +509,7 @@ def _read_header(path: Path, label: str, gz: bool) -> list[str]:
             # a CSV named file that is another format: pyarrow would parse its bytes as
             # text (a gzip stream once crashed the header parse with a traceback)
             raise TelemetryError(
-                f"telemetry file {label} is {what}, not {'gzipped ' if gz else ''}CSV text; "
-                f"{todo}"
+                f"telemetry file {label} is {what}, not {'gzipped ' if gz else ''}CSV text; {todo}"
             )
     text = first.decode("utf-8-sig", errors="replace").strip("\r\n")
     if not text.strip():
