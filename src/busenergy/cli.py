@@ -826,7 +826,6 @@ def evaluate_cmd(
     with _errors():
         from functools import partial
 
-
         from busenergy.engine import EngineSettings, build_profile, replay
         from busenergy.engine.replay import ENGINES
         from busenergy.evaluate import (
