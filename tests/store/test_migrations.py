@@ -122,6 +122,28 @@ def test_foreign_tables_without_schema_version_are_refused(store_url: str) -> No
         open_store(store_url)
 
 
+def test_another_programs_sqlite_file_is_left_alone(tmp_path: Path) -> None:
+    """Regression: ``--store`` naming another program's SQLite file (tables of its own,
+    none of busenergy's) silently added busenergy's tables to it and stored trips there.
+
+    Expected: a StoreError naming its tables, and the file byte for byte as it was. (A
+    PostgreSQL database may be shared with other programs and is still migrated.)"""
+    import sqlite3
+
+    path = tmp_path / "app.db"
+    with sqlite3.connect(path) as conn:
+        conn.execute("CREATE TABLE settings (key TEXT, value TEXT)")
+        conn.execute("INSERT INTO settings VALUES ('theme', 'dark')")
+    conn.close()
+    before = path.read_bytes()
+    with pytest.raises(
+        StoreError,
+        match=r"app\.db is another program's SQLite database \(tables settings\).*give a new",
+    ):
+        open_store(str(path))
+    assert path.read_bytes() == before
+
+
 def test_version_1_store_with_trips_is_upgraded_to_trip_accounting(store_url: str) -> None:
     # guards migration 2: trips stored before it read back with nothing bridged
     engine = _engine(store_url)

@@ -233,12 +233,23 @@ def migrate(
                 f"supports ({len(migrations)}); upgrade busenergy to use it"
             )
         if found == 0:
-            clash = sorted(set(sa.inspect(conn).get_table_names()) & set(schema.DATA_TABLES))
+            tables = set(sa.inspect(conn).get_table_names())
+            clash = sorted(tables & set(schema.DATA_TABLES))
             if clash:
                 raise StoreError(
                     f"{description} already holds tables {', '.join(clash)} but no "
                     "schema_version, so it was not made by busenergy; use a new file or "
                     "an empty database"
+                )
+            others = sorted(t for t in tables if not t.startswith("sqlite_"))
+            if others and conn.dialect.name == "sqlite":
+                # a SQLite file is one program's database (a PostgreSQL database may be
+                # shared): busenergy's tables were once added to another program's file
+                shown = ", ".join(others[:5]) + (", ..." if len(others) > 5 else "")
+                raise StoreError(
+                    f"{description} is another program's SQLite database (tables {shown}) "
+                    "without a busenergy schema_version; busenergy does not write into it: "
+                    "give a new file name"
                 )
             schema.schema_version.create(conn, checkfirst=True)
         for version in range(found + 1, newest + 1):
