@@ -82,6 +82,8 @@ def sample_(**over: Any) -> dict[str, Any]:
         (with_(seq=-1), "seq: expected an integer >= 0"),
         (with_(seq=1.5), "seq: expected an integer >= 0"),
         (with_(seq=True), "seq: expected an integer >= 0"),
+        # regression: a seq the protobuf uint64 cannot carry was accepted (and held)
+        (with_(seq=2**64), r"seq: expected an integer below 2\*\*64 \(protobuf uint64\)"),
         (with_(route_id=4), "route_id: expected a string"),
         (with_(samples={}), "samples: expected a list"),
         (with_(samples=[{"time": 1.0}] * 201), "samples: at most 200"),

@@ -95,6 +95,10 @@ def batch_from_json(obj: Any) -> TelemetryBatch:
         raise WireError(
             f"seq: expected an integer >= 0 (the batch's number within the boot), got {seq!r}"
         )
+    if seq >= 2**64:
+        # the protobuf form's uint64: a JSON batch the protobuf one cannot carry was
+        # accepted and held, and failed later where the batch is encoded again
+        raise WireError(f"seq: expected an integer below 2**64 (protobuf uint64), got {seq}")
     route_id = _string(obj, "route_id", "the scheduled route", required=False)
     rows = obj.get("samples")
     if not isinstance(rows, list):
