@@ -485,3 +485,25 @@ def test_a_parquet_time_column_of_timestamps_is_read_as_seconds(
     assert got.report.dropped_bad_time == 0 and not got.report.unparseable
     np.testing.assert_allclose(got.frame["time"], ticks / scale, rtol=0, atol=0.5 / scale)
     assert got.frame["time"].iloc[0] == pytest.approx(1_700_000_000.0, abs=1e-3)
+
+
+@pytest.mark.parametrize("reader", ["table", "stream"])
+def test_time_in_milliseconds_is_noted(tmp_path: Path, reader: str) -> None:
+    """Regression: a file with UNIX milliseconds in ``time`` was read without a word; the
+    engine saw samples 100 s apart and abandoned every trip (left_route;too_long)."""
+    from busenergy.telemetry.stream import open_telemetry
+
+    frame = make_frame(20)
+    frame.to_csv(tmp_path / "s.csv", index=False)
+    frame.assign(time=frame["time"] * 1000.0).to_csv(tmp_path / "ms.csv", index=False)
+    wanted = f"{tmp_path / 'ms.csv'}: time goes up to 1.7e+12, which is not seconds"
+    for name, noted in (("s.csv", False), ("ms.csv", True)):
+        path = tmp_path / name
+        if reader == "table":
+            notes = read_telemetry([path]).report.notes
+        else:
+            with open_telemetry([path]) as stream:
+                rows = sum(len(c) for c in stream.chunks())
+                notes = stream.report.notes
+            assert rows == 20
+        assert any(n.startswith(wanted) for n in notes) == noted, notes

@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import datetime as dt
 import gzip
+import math
 import os
 import sys
 import uuid
@@ -666,6 +667,11 @@ def _to_part(
     reordered = _count_reordered(frame)
     if reordered:
         notes.append(f"{label}: {reordered} row(s) out of time order per vehicle; sorted")
+    t = frame["time"].to_numpy()
+    usable = np.isfinite(t) & (frame["vehicle_id"] != "").to_numpy()
+    note = time_unit_note(label, float(t[usable].max()) if usable.any() else -math.inf)
+    if note:
+        notes.append(note)
     report = FileReport(label, n_rows, missing, reordered, engine)
     return _Part(frame, frozenset(wanted), report, unparseable, notes)
 
@@ -936,6 +942,24 @@ def _to_float(values: Any) -> tuple[FloatArray, int, str]:
     n_bad = int(bad.sum())
     example = str(cells[bad].iloc[0]) if n_bad else ""
     return num, n_bad, example
+
+
+#: Largest ``time`` read as seconds without a note: 1e11 s after any origin is over 3000
+#: years, while UNIX milliseconds now are about 1.7e12 [s].
+MAX_PLAUSIBLE_TIME_S = 1e11
+
+
+def time_unit_note(label: str, max_time_s: float) -> str | None:
+    """A note when a file's largest ``time`` is too large to be seconds (milliseconds or
+    microseconds since the epoch, most likely): the engine would see samples 100 s apart
+    and abandon every trip, without a word on why (found by the bad-input sweep)."""
+    if not max_time_s > MAX_PLAUSIBLE_TIME_S:
+        return None
+    return (
+        f"{label}: time goes up to {max_time_s:.6g}, which is not seconds (over 3000 years); "
+        "it looks like milliseconds or microseconds: write time in seconds (divide by 1000 "
+        "or 1e6)"
+    )
 
 
 #: Seconds per tick of an Arrow time unit.

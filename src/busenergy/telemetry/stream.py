@@ -71,6 +71,7 @@ from busenergy.telemetry.readers import (
     arrow_codes,
     arrow_numbers,
     c_engine_options,
+    time_unit_note,
 )
 
 #: Rows per unit of the merge (a slice of a row group) [1].
@@ -204,6 +205,9 @@ class _File:
             notes.append(
                 f"{self.label}: {self.reordered} row(s) out of time order per vehicle; sorted"
             )
+        note = time_unit_note(self.label, max((u[4] for u in self.units), default=-math.inf))
+        if note:
+            notes.append(note)
         return notes
 
 
