@@ -211,6 +211,38 @@ def test_corrupt_provenance_json_is_corrupt(store: Store, make_profile: Any) -> 
         store.load_profile("401-A", "base")
 
 
+@pytest.mark.parametrize(
+    ("column", "value", "why"),
+    [
+        ("mass_kg", "{bad", "mass_kg holds '{bad', not a number"),
+        ("measured_kwh", "x", "measured_kwh holds 'x', not a number"),
+        ("trip_count", "many", "trip_count holds 'many', not a whole number"),
+        ("n_points", 1.5, "n_points holds 1.5, not a whole number"),
+    ],
+)
+def test_a_number_column_holding_text_is_corrupt_not_a_traceback(
+    tmp_path: Any, make_profile: Any, column: str, value: object, why: str
+) -> None:
+    """Regression: a SQLite profile row whose mass, energy or count held text (a SQLite
+    column takes any type; the checksum covers the arrays only) ended replay, profile show
+    and profile map in a ValueError traceback. Expected: the profile is corrupt, named, in
+    loading (so the engine passes it over with a warning) and in listing."""
+    from busenergy.store import open_store
+
+    with open_store(str(tmp_path / "s.db")) as store:
+        store.save_profile(make_profile())
+        with store.engine.begin() as conn:
+            conn.exec_driver_sql(f"UPDATE profiles SET {column} = ?", (value,))
+        message = rf"base profile 1 of route 401-A is corrupt \({why}\); rebuild it with"
+        with pytest.raises(ProfileError, match=message):
+            store.load_profile("401-A", "base")
+        with pytest.raises(ProfileError, match=message):
+            store.list_profiles()
+        with pytest.raises(ProfileError, match=r"no usable profile for route 401-A: base") as e:
+            store.active_profile("401-A")
+        assert str(e.value).count("rebuild") == 1, "the advice once, not twice"
+
+
 def test_profile_in_other_units_is_refused(store: Store, make_profile: Any) -> None:
     store.save_profile(make_profile())
     t = schema.profiles

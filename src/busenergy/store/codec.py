@@ -73,3 +73,18 @@ def decode_json(text: str) -> dict[str, Any]:
 def float_from_db(value: float | None) -> float:
     """A float read back from the database: SQLite stores NaN as NULL, so NULL is NaN."""
     return math.nan if value is None else float(value)
+
+
+def checked_number(value: Any, name: str, kind: type[int] | type[float] = float) -> Any:
+    """A number column of a profile row, or :class:`BlobError` naming it: a SQLite column
+    holds any type, and text written over a count or a mass was a ValueError traceback in
+    every command that reads profiles (the checksum covers the arrays only)."""
+    try:
+        if kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError
+            return value
+        return float_from_db(value)
+    except (TypeError, ValueError):
+        what = "a whole number" if kind is int else "a number"
+        raise BlobError(f"{name} holds {value!r}, not {what}") from None

@@ -34,6 +34,7 @@ Clock = Callable[[], datetime]
 
 
 _REBUILD = "rebuild it with 'busenergy profile build'"
+_REBUILD_BASE = "rebuild the base profile with 'busenergy profile build'"
 
 _TRIP_FLOAT_FIELDS: tuple[str, ...] = (
     "start_time",
@@ -364,21 +365,7 @@ class Store:
             query = query.where(t.c.route_id == route_id)
         with self._read("list profiles") as conn:
             rows = conn.execute(query).all()
-        return [
-            ProfileInfo(
-                id=int(r.id),
-                route_id=r.route_id,
-                kind=r.kind,
-                created_at=_as_utc(r.created_at),
-                trip_count=int(r.trip_count),
-                mass_kg=codec.float_from_db(r.mass_kg),
-                measured_kwh=codec.float_from_db(r.measured_kwh),
-                grid_step_m=codec.float_from_db(r.grid_step_m),
-                n_points=int(r.n_points),
-                checksum=r.checksum,
-            )
-            for r in rows
-        ]
+        return [_profile_info(r) for r in rows]
 
     def active_profile(self, route_id: str) -> ActiveProfile | None:
         """The profile a new trip of ``route_id`` should use (SYSTEM.md 8).
@@ -402,10 +389,9 @@ class Store:
         if choice is not None:
             return ActiveProfile(choice.profile, choice.kind, ids[choice.kind], skipped)
         if skipped:
+            advice = "" if skipped[-1].endswith(_REBUILD) else f"; {_REBUILD_BASE}"
             raise ProfileError(
-                f"no usable profile for route {route_id}: "
-                + "; ".join(skipped)
-                + "; rebuild the base profile with 'busenergy profile build'"
+                f"no usable profile for route {route_id}: " + "; ".join(skipped) + advice
             )
         return None
 
@@ -726,6 +712,27 @@ def _newest_profile_row(conn: sa.Connection, route_id: str, kind: str) -> sa.Row
     return conn.execute(query).first()
 
 
+def _profile_info(r: sa.Row[Any]) -> ProfileInfo:
+    """A profile's listing row; :class:`ProfileError` naming it when a number is not one."""
+    try:
+        return ProfileInfo(
+            id=int(r.id),
+            route_id=r.route_id,
+            kind=r.kind,
+            created_at=_as_utc(r.created_at),
+            trip_count=codec.checked_number(r.trip_count, "trip_count", int),
+            mass_kg=codec.checked_number(r.mass_kg, "mass_kg"),
+            measured_kwh=codec.checked_number(r.measured_kwh, "measured_kwh"),
+            grid_step_m=codec.checked_number(r.grid_step_m, "grid_step_m"),
+            n_points=codec.checked_number(r.n_points, "n_points", int),
+            checksum=r.checksum,
+        )
+    except codec.BlobError as exc:
+        raise ProfileError(
+            f"{r.kind} profile {r.id} of route {r.route_id} is corrupt ({exc}); {_REBUILD}"
+        ) from None
+
+
 def _profile_from_row(row: sa.Row[Any], kind: str) -> RouteProfile:
     label = f"{kind} profile {row.id} of route {row.route_id}"
     return _decode_profile(row, row.route_id, kind, label)
@@ -741,9 +748,12 @@ def _decode_profile(row: sa.Row[Any], route_id: str, kind: str, label: str) -> R
     if codec.checksum(blob) != row.checksum:
         raise corrupt("checksum mismatch")
     try:
-        arrays = codec.decode_arrays(blob, int(row.n_points))
+        arrays = codec.decode_arrays(blob, codec.checked_number(row.n_points, "n_points", int))
         provenance = codec.decode_json(row.provenance)
         units = codec.decode_json(row.units)
+        trip_count = codec.checked_number(row.trip_count, "trip_count", int)
+        mass_kg = codec.checked_number(row.mass_kg, "mass_kg")
+        measured_kwh = codec.checked_number(row.measured_kwh, "measured_kwh")
     except codec.BlobError as exc:
         raise corrupt(str(exc)) from exc
     differ = sorted(name for name, unit in units.items() if PROFILE_UNITS.get(name, unit) != unit)
@@ -755,9 +765,9 @@ def _decode_profile(row: sa.Row[Any], route_id: str, kind: str, label: str) -> R
     return RouteProfile(
         route_id=route_id,
         kind=kind,
-        trip_count=int(row.trip_count),
-        mass_kg=codec.float_from_db(row.mass_kg),
-        measured_kwh=codec.float_from_db(row.measured_kwh),
+        trip_count=trip_count,
+        mass_kg=mass_kg,
+        measured_kwh=measured_kwh,
         provenance=provenance,
         **arrays,
     )
