@@ -835,6 +835,39 @@ def test_corrupt_profile_is_passed_over_with_a_warning(logs: Logs, store: Path, 
     np.testing.assert_allclose(joined.measured_kwh, joined.true_kwh, rtol=0.01)
 
 
+def test_a_corrupt_pending_trip_profile_stops_its_routes_updates_not_the_replay(
+    logs: Logs, store: Path, tmp_path: Path
+):
+    """Regression: a stored trip profile (one trip's data waiting for the next to make an
+    updated profile) that is corrupt ended the whole replay with exit 2 at the route's next
+    trip. Expected: a warning naming it and what to do, the route's profile not updated,
+    every trip predicted and stored, the other route still learning."""
+    frame = logs.frame3[logs.frame3.vehicle_id == "bus1"]
+    truth = logs.truth3[logs.truth3.vehicle_id == "bus1"]
+    first = truth[truth.route_id == "T-A"].sort_values("end_time").iloc[0]
+    cut = float(first["end_time"]) + 20.0
+    frame[frame.time <= cut].to_csv(tmp_path / "morning.csv", index=False)
+    frame[frame.time > cut].to_csv(tmp_path / "rest.csv", index=False)
+    result, _, _ = replay(logs, store, tmp_path, tmp_path / "morning.csv")
+    assert result.exit_code == 0, result.output
+    with sqlite3.connect(store) as conn:
+        (trip,) = conn.execute("SELECT trip FROM trip_profiles WHERE NOT consumed").fetchone()
+        conn.execute("UPDATE trip_profiles SET arrays = zeroblob(length(arrays))")
+    conn.close()
+    result, pred, trips = replay(logs, store, tmp_path, tmp_path / "rest.csv")
+    assert result.exit_code == 0, result.output
+    warnings = [ln.strip() for ln in result.stderr.splitlines() if "warning:" in ln]
+    assert warnings == [
+        f"warning: trip profile of trip {trip} (route T-A) is corrupt (checksum mismatch); "
+        "route T-A's profile is not updated from new trips while it is pending (delete its "
+        "row from the store's trip_profiles table)"
+    ], result.stderr
+    assert len(trips) == len(truth) - 1 and (trips.status == "complete").all()
+    flags = {r: ";".join(trips[trips.route_id == r]["flags"].fillna("")) for r in ("T-A", "T-B")}
+    assert "profile_updated" not in flags["T-A"]
+    assert "profile_updated" in flags["T-B"]
+
+
 def test_corrupt_updated_profile_falls_back_to_base(logs: Logs, store: Path, tmp_path: Path):
     _, _, first = replay(logs, store, tmp_path)  # makes updated profiles
     _corrupt(store, "T-A", ("updated",))

@@ -316,3 +316,18 @@ def test_store_has_the_engine_protocol_signatures() -> None:
     for name, member in vars(ProfileStore).items():
         if callable(member) and not name.startswith("_"):
             assert inspect.signature(getattr(StoreClass, name)) == inspect.signature(member), name
+
+
+def test_stored_trip_estimates_of_a_row_holding_text_are_none(
+    tmp_path: Any, make_summary: Any
+) -> None:
+    """Regression: a stored trip whose mass_kg held text (SQLite columns take any type)
+    ended a rerun of that day in a ValueError traceback when the rerun handed the next trip
+    the stored estimates. Expected: none found, so the rerun's own estimates are used."""
+    with open_store(str(tmp_path / "s.db")) as store:
+        trip = make_summary("401-A-7-000001", mass_kg=19_500.0, aux_gain=1.1)
+        store.save_trip(trip, None)
+        assert store.stored_trip_estimates("7", trip.start_time) == (19_500.0, 1.1)
+        with store.engine.begin() as conn:
+            conn.exec_driver_sql("UPDATE trips SET mass_kg = 'x'")
+        assert store.stored_trip_estimates("7", trip.start_time) is None

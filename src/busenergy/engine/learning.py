@@ -326,7 +326,7 @@ class Learner:
         holds that are no longer pending (consumed by another process) are forgotten."""
         find = getattr(self.store, "pending_trip_ids", None)
         if find is None:
-            ids = [trip_id for trip_id, _ in self.store.pending_trip_profiles(route_id)]
+            ids = [trip_id for trip_id, _ in self._pending(route_id)]
         else:
             ids = [str(trip_id) for trip_id in find(route_id)]
         pending = set(ids)
@@ -336,6 +336,22 @@ class Learner:
             del self._saved[trip_id]
         return ids
 
+    def _pending(self, route_id: str) -> list[tuple[str, RouteProfile]]:
+        """The route's pending trip profiles; none (and a problem said once) when one of
+        them is corrupt: the route's profile is then not updated, but the engine goes on
+        (a corrupt stored trip profile ended the whole replay with an error)."""
+        try:
+            return self.store.pending_trip_profiles(route_id)
+        except ProfileError as exc:
+            self.failed_updates += 1
+            problem = (
+                f"{exc}; route {route_id}'s profile is not updated from new trips while it "
+                "is pending (delete its row from the store's trip_profiles table)"
+            )
+            if problem not in self.profiles.problems:
+                self.profiles.problems.append(problem)
+            return []
+
     def _post_process(self, route_id: str, mass_kg: float) -> bool:
         ids = self._pending_ids(route_id)
         if len(ids) < self.trips_per_update:
@@ -343,7 +359,7 @@ class Learner:
         held = [(t, self._saved.get(t)) for t in ids[-self.trips_per_update :]]
         chosen: list[tuple[str, RouteProfile]] = [(t, p) for t, p in held if p is not None]
         if len(chosen) < len(held):  # stored by another process (or run): read them
-            pending = self.store.pending_trip_profiles(route_id)
+            pending = self._pending(route_id)
             if len(pending) < self.trips_per_update:
                 return False
             chosen = pending[-self.trips_per_update :]

@@ -514,7 +514,13 @@ class Store:
             row = conn.execute(query).first()
         if row is None:
             return None
-        return codec.float_from_db(row.mass_kg), codec.float_from_db(row.aux_gain)
+        try:
+            return (
+                codec.checked_number(row.mass_kg, "mass_kg"),
+                codec.checked_number(row.aux_gain, "aux_gain"),
+            )
+        except codec.BlobError:  # text in the row (a SQLite column takes any type)
+            return None  # the rerun's own estimates, as for a trip without a stored row
 
     def list_trips(self, route_id: str | None = None) -> list[TripSummary]:
         """Stored trip summaries, by start time then trip id."""
@@ -742,6 +748,8 @@ def _decode_profile(row: sa.Row[Any], route_id: str, kind: str, label: str) -> R
     """A profile from its row; :class:`ProfileError` ("... is corrupt (why); ...") if broken."""
 
     def corrupt(why: str) -> ProfileError:
+        if kind == "trip":  # a trip's profile cannot be built again: the caller says what to do
+            return ProfileError(f"{label} is corrupt ({why})")
         return ProfileError(f"{label} is corrupt ({why}); {_REBUILD}")
 
     blob = bytes(row.arrays)
