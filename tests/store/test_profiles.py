@@ -325,3 +325,21 @@ def test_profile_health_is_worked_out_once_and_handed_out_as_a_fresh_list(
     assert good.healthy  # the cache is the profile's own
     with pytest.raises(ValueError):
         good.rci_m_s2[3] = np.nan  # read-only arrays: the cached answer cannot go stale
+
+
+def test_a_datetime_column_holding_text_is_a_store_error(tmp_path: Any, make_profile: Any) -> None:
+    """Regression: text in a profile row's created_at (a SQLite DATETIME column takes any
+    type) failed as SQLAlchemy fetched the row: a ValueError traceback in replay and
+    profile show. Expected: a StoreError saying the store is damaged and what to do."""
+    from busenergy.errors import StoreError
+    from busenergy.store import open_store
+
+    with open_store(str(tmp_path / "s.db")) as store:
+        store.save_profile(make_profile())
+        with store.engine.begin() as conn:
+            conn.exec_driver_sql("UPDATE profiles SET created_at = 'x'")
+        damaged = r"a stored value does not decode \(Invalid isoformat string: 'x'\); the store"
+        with pytest.raises(StoreError, match=r"cannot load a profile from store .*" + damaged):
+            store.load_profile("401-A", "base")
+        with pytest.raises(StoreError, match=r"cannot list profiles from store .*" + damaged):
+            store.list_profiles()

@@ -24,7 +24,7 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
 
-from busenergy.errors import ProfileError, StoreError
+from busenergy.errors import BusEnergyError, ProfileError, StoreError
 from busenergy.profiles.profile import PROFILE_UNITS, RouteProfile
 from busenergy.records import TripSummary, choose_profile, supersedes
 from busenergy.store import codec, connect, migrations, schema
@@ -310,6 +310,16 @@ class Store:
             raise StoreError(f"cannot {action} from store {self._description}: {exc.orig}") from exc
         except SQLAlchemyError as exc:
             raise StoreError(f"cannot {action} from store {self._description}: {exc}") from exc
+        except ValueError as exc:
+            if isinstance(exc, BusEnergyError):  # ProfileError of a corrupt row: as it is
+                raise
+            # a value SQLAlchemy cannot convert as it fetches (text in a SQLite DATETIME
+            # column: "Invalid isoformat string") was a traceback in every command
+            raise StoreError(
+                f"cannot {action} from store {self._description}: a stored value does not "
+                f"decode ({exc}); the store is damaged: restore it from a backup or start a "
+                "new one"
+            ) from exc
 
     # ------------------------------------------------------------------ reference profiles
     def load_profile(self, route_id: str, kind: str) -> RouteProfile | None:
