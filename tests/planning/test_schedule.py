@@ -93,3 +93,24 @@ def test_bad_schedules_say_what_is_wrong(tmp_path, body, header, match):
 def test_unreadable_file(tmp_path):
     with pytest.raises(ScheduleError, match="cannot read schedule"):
         read_schedule(tmp_path / "missing.csv")
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (b"\x1f\x8b\x08\x00 gzip", r"is not UTF-8 text \(byte 0x8b at offset 1\); give a UTF-8"),
+        (
+            b"block_id,route_id,departure,arrival\nB1,\"" + b"x" * 200_000 + b"\n",
+            r"is not a CSV file \(field larger than field limit",
+        ),
+    ],
+)
+def test_a_schedule_that_is_not_csv_text_is_a_schedule_error(
+    tmp_path: Path, content: bytes, match: str
+) -> None:
+    """Regression: ``plan --schedule`` of a binary (here gzipped) file ended in a
+    UnicodeDecodeError traceback; an unterminated quote in a csv.Error one."""
+    path = tmp_path / "blocks.csv"
+    path.write_bytes(content)
+    with pytest.raises(ScheduleError, match=match):
+        read_schedule(path)

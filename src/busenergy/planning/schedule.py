@@ -302,6 +302,13 @@ def read_schedule(path: str | Path) -> list[Block]:
             rows = [{(k or "").strip(): (v or "") for k, v in r.items()} for r in reader]
     except OSError as exc:
         raise ScheduleError(f"cannot read schedule {p}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:  # a binary or Latin-1 file was a traceback
+        raise ScheduleError(
+            f"schedule {p} is not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset "
+            f"{exc.start}); give a UTF-8 CSV file"
+        ) from None
+    except csv.Error as exc:  # e.g. a NUL byte or a bare carriage return in a field
+        raise ScheduleError(f"schedule {p} is not a CSV file ({exc}); give a CSV file") from None
     return parse_schedule(rows, str(p))
 
 
