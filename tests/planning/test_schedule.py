@@ -100,7 +100,7 @@ def test_unreadable_file(tmp_path):
     [
         (b"\x1f\x8b\x08\x00 gzip", r"is not UTF-8 text \(byte 0x8b at offset 1\); give a UTF-8"),
         (
-            b"block_id,route_id,departure,arrival\nB1,\"" + b"x" * 200_000 + b"\n",
+            b'block_id,route_id,departure,arrival\nB1,"' + b"x" * 200_000 + b"\n",
             r"is not a CSV file \(field larger than field limit",
         ),
     ],
