@@ -507,3 +507,32 @@ def test_time_in_milliseconds_is_noted(tmp_path: Path, reader: str) -> None:
                 notes = stream.report.notes
             assert rows == 20
         assert any(n.startswith(wanted) for n in notes) == noted, notes
+
+
+@pytest.mark.parametrize("reader", ["table", "stream"])
+def test_a_float32_time_column_is_noted(tmp_path: Path, reader: str) -> None:
+    """Regression: a Parquet ``time`` stored as float32 (epoch seconds 128 s apart) lost
+    all but one sample per 128 s as "conflicting duplicates" without saying why."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from busenergy.telemetry.stream import open_telemetry
+
+    frame = make_frame(40, vehicles=1)
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    for name, typ in (("f64.parquet", pa.float64()), ("f32.parquet", pa.float32())):
+        t = table.set_column(0, "time", table.column("time").cast(typ))
+        pq.write_table(t, tmp_path / name)
+    for name, noted in (("f64.parquet", False), ("f32.parquet", True)):
+        path = tmp_path / name
+        if reader == "table":
+            report = read_telemetry([path]).report
+        else:
+            with open_telemetry([path]) as stream:
+                for _ in stream.chunks():
+                    pass
+                report = stream.report
+        wanted = f"{path}: time is stored as float (about 7 digits): near 1.7e+09 s its values"
+        assert any(n.startswith(wanted) for n in report.notes) == noted, report.notes
+        assert report.conflicting_duplicates == (39 if noted else 0)
+        assert ("values are 128 s apart" in " ".join(report.notes)) == noted

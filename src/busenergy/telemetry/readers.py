@@ -641,7 +641,15 @@ def _read_parquet(path: Path, label: str) -> _Part:
             f"telemetry file {label} cannot be read as Parquet ({exc}); check the file"
         ) from exc
     columns = {c: table.column(c) for c in wanted}
-    return _to_part(label, columns, table.num_rows, wanted, "parquet", [])
+    notes: list[str] = []
+    time_type = table.schema.field(wanted.index("time")).type
+    if pa.types.is_float16(time_type) or pa.types.is_float32(time_type):
+        t = _to_float(columns["time"])[0]
+        t = t[np.isfinite(t)]
+        note = narrow_time_note(label, time_type, float(np.abs(t).max()) if len(t) else 0.0)
+        if note:
+            notes.append(note)
+    return _to_part(label, columns, table.num_rows, wanted, "parquet", notes)
 
 
 def _to_part(
@@ -959,6 +967,23 @@ def time_unit_note(label: str, max_time_s: float) -> str | None:
         f"{label}: time goes up to {max_time_s:.6g}, which is not seconds (over 3000 years); "
         "it looks like milliseconds or microseconds: write time in seconds (divide by 1000 "
         "or 1e6)"
+    )
+
+
+def narrow_time_note(label: str, time_type: Any, max_time_s: float) -> str | None:
+    """A note when a Parquet file's ``time`` is a 16 or 32 bit float too coarse for its
+    values: float32 epoch seconds are 128 s apart, so the samples of two minutes share
+    one time and all but the first are dropped as conflicting duplicates (the reader
+    counted them without saying why)."""
+    if not (pa.types.is_float16(time_type) or pa.types.is_float32(time_type)):
+        return None
+    if not (math.isfinite(max_time_s) and abs(max_time_s) > 2.0**20):  # step > 0.06 s
+        return None
+    step_s = float(np.spacing(np.float32(abs(max_time_s))))
+    return (
+        f"{label}: time is stored as {time_type} (about 7 digits): near {max_time_s:.6g} s "
+        f"its values are {step_s:g} s apart, so samples share a time and are dropped as "
+        "duplicates; store time as float64 or int64"
     )
 
 

@@ -71,6 +71,7 @@ from busenergy.telemetry.readers import (
     arrow_codes,
     arrow_numbers,
     c_engine_options,
+    narrow_time_note,
     time_unit_note,
 )
 
@@ -274,6 +275,11 @@ def _open_parquet(index: int, path: Path, label: str, unit_rows: int, spill_dir:
                 f.scan(rg, first, times, codes, ids)
                 first += part.num_rows
             f.rows += first
+        time_type = pf.schema_arrow.field(names.index("time")).type
+        largest = max((max(abs(u[3]), abs(u[4])) for u in f.units if u[4] > -math.inf), default=0.0)
+        note = narrow_time_note(label, time_type, largest)
+        if note:
+            f.notes.append(note)
         if not _units_in_order(f.units):
             _respill(f, pf, spill_dir / f"{index:05d}.parquet", unit_rows)
     except (pa.ArrowException, OSError) as exc:
