@@ -728,7 +728,7 @@ def _newest_profile_row(conn: sa.Connection, route_id: str, kind: str) -> sa.Row
     return conn.execute(query).first()
 
 
-def _profile_info(r: sa.Row[Any]) -> ProfileInfo:
+def _profile_info(r: Any) -> ProfileInfo:
     """A profile's listing row; :class:`ProfileError` naming it when a number is not one."""
     try:
         return ProfileInfo(
