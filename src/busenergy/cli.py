@@ -20,8 +20,7 @@ from rich.table import Table
 from typer import _click as click  # typer 0.29 (pinned) runs on its own click
 from typer.core import TyperGroup
 
-from busenergy.console import UsageFailure, err, out
-from busenergy.console import errors as _errors
+from busenergy.console import UsageFailure, err, errors, out
 from busenergy.errors import BusEnergyError
 
 #: The live system's commands, which live beside their layers: command -> module whose
@@ -34,6 +33,18 @@ LAZY_COMMANDS: dict[str, str] = {
     "onboard": "busenergy.onboard.cli",
     "security": "busenergy.security.cli",
 }
+
+
+#: What Ctrl-C leaves behind, said by every command here.
+INTERRUPTED = (
+    "every store write is one transaction, so the store holds whole trips and profiles "
+    "only: run the command again to go on (trips already stored are skipped)"
+)
+
+
+def _errors() -> Any:
+    """:func:`busenergy.console.errors` with what an interrupted command leaves behind."""
+    return errors(INTERRUPTED)
 
 
 class _LazyGroup(TyperGroup):

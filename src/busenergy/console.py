@@ -29,8 +29,10 @@ class UsageFailure(Exception):
 
 
 @contextmanager
-def errors() -> Iterator[None]:
-    """Turn a BusEnergyError, UsageFailure or OSError into one line on stderr and exit 2."""
+def errors(interrupted: str = "") -> Iterator[None]:
+    """Turn a BusEnergyError, UsageFailure or OSError into one line on stderr and exit 2;
+    Ctrl-C into one line, ``busenergy: interrupted`` and the command's ``interrupted``
+    words on how things stand, and exit 130."""
     try:
         yield
     except (BusEnergyError, UsageFailure) as exc:
@@ -43,6 +45,11 @@ def errors() -> Iterator[None]:
             highlight=False,
         )
         raise typer.Exit(2) from None
+    except KeyboardInterrupt:
+        # typer turns Ctrl-C into a silent exit 130 (cli.main's handler never sees it)
+        line = "busenergy: interrupted" + (f"; {interrupted}" if interrupted else "")
+        err.print(line, markup=False, highlight=False)
+        raise typer.Exit(130) from None
 
 
 def read_files(files: list[Path]) -> Any:

@@ -1020,3 +1020,28 @@ def test_every_broker_command_takes_the_shared_broker_options(command):
     prefix, ca = by_flag["--subject-prefix"], by_flag["--broker-ca"]
     assert (prefix.envvar, prefix.default) == ("BUSENERGY_SUBJECT_PREFIX", "busenergy")
     assert (ca.envvar, ca.default) == ("BUSENERGY_BROKER_CA", None)
+
+
+def test_ctrl_c_in_replay_says_how_things_stand(
+    logs: Logs, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    """Regression: Ctrl-C in replay exited 130 without a word (typer turns the
+    KeyboardInterrupt into a silent exit; cli.main's handler never saw it). Expected: one
+    line saying the store holds whole trips only and a rerun goes on; no output file."""
+    import importlib
+
+    engine_replay = importlib.import_module("busenergy.engine.replay")  # not the function
+
+    def interrupted(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(engine_replay, "run_replay", interrupted)
+    before = store.read_bytes()
+    result = run(
+        "replay", "--routes", logs.routes, "--store", store, "--out", tmp_path / "pred.csv",
+        logs.day3,
+    )  # fmt: skip
+    assert result.exit_code == 130, result.output
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith("busenergy: interrupted; every store write is one transaction")
+    assert store.read_bytes() == before and not (tmp_path / "pred.csv").exists()
