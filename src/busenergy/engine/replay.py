@@ -125,34 +125,26 @@ def feed_stream(
     after_chunk : callable, optional
         Called after each chunk (its trips handed on): where a store may commit.
     """
-    from busenergy.telemetry.stream import TableStream, as_stream, read_ahead
+    from busenergy.telemetry.stream import as_stream
 
     stream = as_stream(data)
     total = max(int(stream.rows), 1)
     done = 0
-    chunks = stream.chunks(columnar=getattr(fleet, "columnar", False))
-    if not isinstance(stream, TableStream):  # a table in memory is one chunk: nothing to read
-        chunks = read_ahead(chunks)
-    try:
-        for chunk in chunks:
-            offset = done
+    for chunk in stream.chunks(columnar=getattr(fleet, "columnar", False)):
+        offset = done
 
-            def step(d: int, _t: int, offset: int = offset) -> None:
-                if progress is not None:
-                    progress(min(offset + d, total), total)
+        def step(d: int, _t: int, offset: int = offset) -> None:
+            if progress is not None:
+                progress(min(offset + d, total), total)
 
-            fleet.feed(chunk, on_batch=on_batch, progress=step if progress is not None else None)
-            done += len(chunk)
-            if on_trips is not None:
-                trips = fleet.drain_trips()
-                if trips:
-                    on_trips(trips)
-            if after_chunk is not None:
-                after_chunk()
-    finally:
-        close = getattr(chunks, "close", None)
-        if close is not None:
-            close()  # the read-ahead thread stops with it
+        fleet.feed(chunk, on_batch=on_batch, progress=step if progress is not None else None)
+        done += len(chunk)
+        if on_trips is not None:
+            trips = fleet.drain_trips()
+            if trips:
+                on_trips(trips)
+        if after_chunk is not None:
+            after_chunk()
     fleet.finish()
     if on_trips is not None:
         trips = fleet.drain_trips()

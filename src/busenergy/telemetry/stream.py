@@ -895,81 +895,6 @@ def as_stream(data: TelemetryTable | TelemetryStream | TableStream) -> Any:
     return data
 
 
-#: Chunks :func:`read_ahead` holds ready at most (each a time window of the stream) [1].
-READ_AHEAD_CHUNKS = 2
-
-
-def read_ahead(chunks: Iterator[Any], depth: int = READ_AHEAD_CHUNKS) -> Iterator[Any]:
-    """The items of ``chunks``, in order, produced by a thread up to ``depth`` ahead.
-
-    Reading a chunk is mostly Parquet decoding and Arrow conversion, which release the
-    GIL: a reader thread does it while the caller runs the engine on the previous
-    chunk, so the wall time of a replay is about the larger of the two, not their sum.
-    An error of the reader is raised here, at the chunk where it happened; closing this
-    generator (the caller stopped, or raised) stops the reader. Memory: ``depth`` chunks
-    more than reading in the caller's thread.
-
-    Parameters
-    ----------
-    chunks : iterator
-        What to read ahead (e.g. :meth:`TelemetryStream.chunks`).
-    depth : int
-        Chunks held ready at most [1].
-    """
-    import queue
-    import threading
-
-    if depth < 1:
-        raise ValueError(f"depth must be at least 1, got {depth}")
-    ready: queue.Queue[tuple[int, Any]] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    item, error, done = 0, 1, 2
-
-    def put(kind: int, value: Any) -> bool:
-        while not stop.is_set():
-            try:
-                ready.put((kind, value), timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def reader() -> None:
-        try:
-            for chunk in chunks:
-                if not put(item, chunk):
-                    return
-        except BaseException as exc:  # handed to the caller, raised there
-            put(error, exc)
-            return
-        put(done, None)
-
-    thread = threading.Thread(target=reader, name="busenergy-read-ahead", daemon=True)
-    thread.start()
-    try:
-        while True:
-            try:
-                kind, value = ready.get(timeout=0.5)
-            except queue.Empty:
-                if thread.is_alive():
-                    continue
-                raise RuntimeError(  # pragma: no cover - the reader always hands on its end
-                    "the read-ahead thread ended without its last chunk; report this bug"
-                ) from None
-            if kind == item:
-                yield value
-            elif kind == error:
-                raise value
-            else:
-                return
-    finally:
-        stop.set()
-        thread.join()
-        close = getattr(chunks, "close", None)
-        if close is not None:
-            close()
-
-
 __all__ = [
     "CHUNK_ROWS",
     "CSV_BLOCK_BYTES",
@@ -978,5 +903,4 @@ __all__ = [
     "TelemetryStream",
     "as_stream",
     "open_telemetry",
-    "read_ahead",
 ]
