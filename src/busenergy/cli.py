@@ -17,7 +17,7 @@ import typer
 import typer._click.exceptions
 import typer.main
 from rich.table import Table
-from typer import _click as click  # typer 0.29 (pinned) runs on its own click
+from typer import _click as click  # typer (pinned, 0.26 and later) runs on its own click
 from typer.core import TyperGroup
 
 from busenergy.console import UsageFailure, err, errors, out
