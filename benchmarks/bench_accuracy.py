@@ -37,7 +37,7 @@ import pandas as pd
 from busenergy.engine import EngineSettings, build_profile, replay
 from busenergy.evaluate.interval import PointCollector, TripPoints, coverage
 from busenergy.routes import load_routes
-from busenergy.sim import FleetConfig, simulate_fleet
+from busenergy.sim import simulate_fleet
 from busenergy.sim.cli import ROUTE_PAIRS, routes_for_geometries
 from busenergy.sim.vehicles import get_bus_type
 from busenergy.store import open_store
@@ -60,16 +60,8 @@ def _simulate(route: str, start: str, days: int, buses: int, seed: int, cache: P
     path = cache / f"{route}-{start}-{days}d-{buses}b-s{seed}.parquet"
     if path.exists():
         return pd.read_parquet(path)
-    pair = ROUTE_PAIRS[route]
-    cfg = FleetConfig(
-        routes=tuple(pair.geometries().values()),
-        n_buses=buses,
-        n_days=days,
-        start_date=start,
-        seed=seed,
-        weather=pair.weather(seed),
-        utc_offset_h=pair.utc_offset_h,
-        vehicle_prefix=f"bus{seed}-",
+    cfg = ROUTE_PAIRS[route].fleet_config(
+        seed, n_buses=buses, n_days=days, start_date=start, vehicle_prefix=f"bus{seed}-"
     )
     tel = simulate_fleet(cfg).telemetry
     tel = tel.assign(vehicle_id=tel["vehicle_id"].astype(str), route_id=tel["route_id"].astype(str))

@@ -67,7 +67,7 @@ import pandas as pd
 
 from busenergy.engine import EngineSettings, build_profile, replay
 from busenergy.routes import load_routes
-from busenergy.sim import FleetConfig, simulate_fleet
+from busenergy.sim import simulate_fleet
 from busenergy.sim.cli import ROUTE_PAIRS, routes_for_geometries
 from busenergy.sim.vehicles import get_bus_type
 from busenergy.store import open_store
@@ -114,16 +114,8 @@ def simulate(
     tel_p, tru_p = stem.with_suffix(".telemetry.parquet"), stem.with_suffix(".truth.parquet")
     if tel_p.exists() and tru_p.exists():
         return pd.read_parquet(tel_p), pd.read_parquet(tru_p)
-    pair = ROUTE_PAIRS[route]
-    cfg = FleetConfig(
-        routes=tuple(pair.geometries().values()),
-        n_buses=buses,
-        n_days=days,
-        start_date=start,
-        seed=seed,
-        weather=pair.weather(seed),
-        utc_offset_h=pair.utc_offset_h,
-        vehicle_prefix=f"bus{seed}-",
+    cfg = ROUTE_PAIRS[route].fleet_config(
+        seed, n_buses=buses, n_days=days, start_date=start, vehicle_prefix=f"bus{seed}-"
     )
     res = simulate_fleet(cfg)
     tel = res.telemetry

@@ -218,3 +218,15 @@ def test_version_comes_from_the_package_metadata():
     result = CliRunner().invoke(app, ["--version"])
     assert result.exit_code == 0
     assert result.output == f"busenergy {version('busenergy')}\n"
+
+
+def test_route_pair_fleet_config_takes_the_pairs_routes_place_and_seeded_weather():
+    """RoutePair.fleet_config (the benchmarks' simulations): the pair's two routes, its UTC
+    offset, its climate with the simulation's seed, and the other fields as given."""
+    pair = ROUTE_PAIRS["CNS-130"]
+    cfg = pair.fleet_config(7, n_buses=2, n_days=3, start_date="2026-01-19", vehicle_prefix="x-")
+    assert [g.route_id for g in cfg.routes] == list(pair.route_ids)
+    assert cfg.utc_offset_h == pair.utc_offset_h == 10.0
+    assert cfg.weather == pair.weather(7) and cfg.weather.seed == 7 == cfg.seed
+    got = (cfg.n_buses, cfg.n_days, cfg.start_date, cfg.vehicle_prefix)
+    assert got == (2, 3, "2026-01-19", "x-")

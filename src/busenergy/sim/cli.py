@@ -88,6 +88,17 @@ class RoutePair:
         """The place's weather model for a seed."""
         return dataclasses.replace(self.climate, seed=seed)
 
+    def fleet_config(self, seed: int, **fields: Any) -> FleetConfig:
+        """A :class:`FleetConfig` of this pair's routes, place (UTC offset) and weather for
+        ``seed``; ``fields`` are FleetConfig's other fields (``n_buses``, ``n_days``, ...)."""
+        return FleetConfig(
+            routes=tuple(self.geometries().values()),
+            seed=seed,
+            weather=self.weather(seed),
+            utc_offset_h=self.utc_offset_h,
+            **fields,
+        )
+
 
 #: Built-in route pairs by command-line name. Climates: Eindhoven (WeatherModel defaults),
 #: Bayreuth (colder, more continental: DWD 1991-2020 normals, about 8.5 degC mean,
