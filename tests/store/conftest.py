@@ -25,7 +25,7 @@ from sqlalchemy.engine import make_url
 
 from busenergy.profiles.profile import RouteProfile
 from busenergy.records import TripSummary
-from busenergy.store import Store, open_store
+from busenergy.store import StoreCore, open_store
 
 PG_DEFAULT_URL = "postgresql://postgres@127.0.0.1:5432/test"
 SCHEMA_PREFIX = "busenergy_test_"
@@ -79,16 +79,22 @@ def pg_url(pg_base_url: str) -> Iterator[str]:
             conn.execute(sql.SQL("DROP SCHEMA IF EXISTS {} CASCADE").format(sql.Identifier(name)))
 
 
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
+@pytest.fixture(
+    params=["sqlite", "sqlite-url", pytest.param("postgresql", marks=pytest.mark.postgres)]
+)
 def store_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
-    """A store location that does not exist yet: a SQLite file, or an empty PG schema."""
+    """A store location that does not exist yet: a SQLite file by its path (``LiteStore``,
+    on sqlite3), the same by a ``sqlite:///`` URL (``Store``, on SQLAlchemy), or an empty
+    PostgreSQL schema."""
     if request.param == "postgresql":
         return str(request.getfixturevalue("pg_url"))
+    if request.param == "sqlite-url":
+        return f"sqlite:///{tmp_path / 'store.db'}"
     return str(tmp_path / "store.db")
 
 
 @pytest.fixture
-def store(store_url: str) -> Iterator[Store]:
+def store(store_url: str) -> Iterator[StoreCore]:
     """An open, empty store on each backend."""
     with open_store(store_url) as opened:
         yield opened

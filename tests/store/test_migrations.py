@@ -10,7 +10,7 @@ import pytest
 import sqlalchemy as sa
 
 from busenergy.errors import StoreError
-from busenergy.store import SCHEMA_VERSION, migrations, open_store, schema
+from busenergy.store import SCHEMA_VERSION, core, migrations, open_store, schema
 from busenergy.store.connect import create_engine, resolve
 
 
@@ -63,6 +63,9 @@ def test_old_store_is_upgraded_when_opened(
     with open_store(store_url) as v1:
         v1.save_trip(make_summary("t1"), None)
     monkeypatch.setattr(migrations, "MIGRATIONS", (*migrations.MIGRATIONS, _add_note_column))
+    # a release with one more migration has a schema version one higher (migrations.py
+    # checks the two agree), which is what tells the sqlite3 store to migrate a file
+    monkeypatch.setattr(core, "SCHEMA_VERSION", SCHEMA_VERSION + 1)
     with open_store(store_url) as v2:
         assert _versions(v2.engine) == list(range(1, SCHEMA_VERSION + 2))
         assert [t.trip for t in v2.list_trips()] == ["t1"]

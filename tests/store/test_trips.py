@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -15,7 +16,8 @@ import sqlalchemy as sa
 
 from busenergy.errors import ProfileError, StoreError
 from busenergy.records import TripSummary
-from busenergy.store import Store, open_store, schema
+from busenergy.store import Store, StoreCore, open_store, schema
+from busenergy.store.lite import LiteStore
 from busenergy.store.sqlstore import Store as StoreClass
 
 
@@ -24,13 +26,41 @@ def _count(store: Store, table: sa.Table) -> int:
         return int(conn.execute(sa.select(sa.func.count()).select_from(table)).scalar_one())
 
 
-def _fail_on(store: Store, statement_start: str) -> None:
+class _Failing:
+    """A sqlite3 connection that fails on statements starting with ``statement_start``."""
+
+    def __init__(self, conn: sqlite3.Connection, statement_start: str) -> None:
+        self._conn, self._start = conn, statement_start
+
+    def execute(self, statement: str, *args: Any) -> sqlite3.Cursor:
+        if statement.lstrip().upper().startswith(self._start):
+            raise sqlite3.OperationalError("injected failure")
+        return self._conn.execute(statement, *args)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._conn, name)
+
+
+def _fail_on(store: StoreCore, statement_start: str) -> None:
     """Make the database driver fail on statements starting with ``statement_start``."""
+    if isinstance(store, LiteStore):  # its own connections, not the engine's
+        connect = store._connect
+        store._idle = [_Failing(c, statement_start) for c in store._idle]  # type: ignore[misc]
+        store._connect = lambda: _Failing(connect(), statement_start)  # type: ignore[method-assign,assignment,return-value]
+        return
 
     @sa.event.listens_for(store.engine, "before_cursor_execute")
     def _boom(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
         if statement.lstrip().upper().startswith(statement_start):
             raise sa.exc.OperationalError(statement, None, Exception("injected failure"))
+
+
+def _execute_sql(conn: Any, statement: str) -> None:
+    """Run SQL text on the connection a store hands its statements (either driver)."""
+    if isinstance(conn, sa.Connection):
+        conn.exec_driver_sql(statement)
+    else:
+        conn.execute(statement)
 
 
 # ---------------------------------------------------------------------- trip ids
@@ -212,20 +242,20 @@ def test_failure_after_insert_leaves_neither_profile_nor_consumed_marks(
     for trip in ("t1", "t2"):
         store.save_trip(make_summary(trip), make_profile(kind="trip"))
     inserted: list[int] = []
-    real_insert = StoreClass._insert_profile
+    driver = type(store)
+    real_insert = driver._insert_profile
 
-    def insert_then_note(self: Store, conn: sa.Connection, values: dict[str, Any]) -> int:
+    def insert_then_note(self: StoreCore, conn: Any, values: dict[str, Any]) -> int:
         inserted.append(real_insert(self, conn, values))
         return inserted[-1]
 
-    def crash(self: Store, conn: sa.Connection, route_id: str, trips: Any) -> None:
+    def crash(self: StoreCore, conn: Any, route_id: str, trips: Any) -> None:
         # mark the first trip, then die: the mark and the insert must both roll back
-        t = schema.trip_profiles
-        conn.execute(sa.update(t).where(t.c.trip == "t1").values(consumed=True))
+        _execute_sql(conn, "UPDATE trip_profiles SET consumed = true WHERE trip = 't1'")
         raise RuntimeError("simulated crash between insert and consume")
 
-    monkeypatch.setattr(StoreClass, "_insert_profile", insert_then_note)
-    monkeypatch.setattr(StoreClass, "_mark_consumed", crash)
+    monkeypatch.setattr(driver, "_insert_profile", insert_then_note)
+    monkeypatch.setattr(driver, "_mark_consumed", crash)
     with pytest.raises(RuntimeError, match="simulated crash"):
         store.save_updated_profile(make_profile(kind="updated"), ["t1", "t2"])
     assert inserted, "the profile insert ran before the crash"
@@ -315,7 +345,8 @@ def test_store_has_the_engine_protocol_signatures() -> None:
 
     for name, member in vars(ProfileStore).items():
         if callable(member) and not name.startswith("_"):
-            assert inspect.signature(getattr(StoreClass, name)) == inspect.signature(member), name
+            for driver in (StoreClass, LiteStore):
+                assert inspect.signature(getattr(driver, name)) == inspect.signature(member), name
 
 
 def test_stored_trip_estimates_of_a_row_holding_text_are_none(

@@ -12,14 +12,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import sqlalchemy as sa
-from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError
-from sqlalchemy.pool import StaticPool
+from typing import TYPE_CHECKING, Any
 
 from busenergy.errors import StoreError
+
+if TYPE_CHECKING:
+    import sqlalchemy as sa
+
+# SQLAlchemy is imported by the functions that need it: a SQLite file given by its path
+# is checked here (sqlite_path) and opened without it (busenergy.store.lite).
 
 #: How long a SQLite write waits for another process's write to finish [s].
 SQLITE_TIMEOUT_S = 30.0
@@ -57,6 +58,9 @@ class StoreTarget:
 
 def resolve(url_or_path: str) -> StoreTarget:
     """Parse ``--store``; raises :class:`StoreError` on an unsupported URL or missing folder."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
     text = url_or_path.strip()
     if not text:
         raise StoreError("empty store; give a SQLite file path or a postgresql:// URL")
@@ -89,7 +93,18 @@ def resolve(url_or_path: str) -> StoreTarget:
     )
 
 
-def _sqlite_file(path: Path) -> StoreTarget:
+def is_sqlite_path(url_or_path: str) -> bool:
+    """True when ``--store`` is a SQLite file's path (not ``:memory:``, not a URL)."""
+    text = url_or_path.strip()
+    return bool(text) and text != ":memory:" and "://" not in text
+
+
+def sqlite_path(path: Path, *, create: bool = True) -> Path:
+    """A SQLite store's file, checked; :class:`StoreError` saying what to do if it cannot be.
+
+    ``create=False`` (commands that only read) refuses a file that does not exist: a typo
+    must not leave an empty store behind.
+    """
     if path.is_dir():
         raise StoreError(f"store {str(path)!r} is a directory; give a file name inside it")
     parent = path.parent
@@ -98,12 +113,27 @@ def _sqlite_file(path: Path) -> StoreTarget:
             f"cannot create store {str(path)!r}: directory {str(parent)!r} does not exist; "
             "create it first or give another path"
         )
+    if not create and not path.exists():
+        raise StoreError(
+            f"store {str(path)!r} does not exist; check the path, or create "
+            "the store with 'busenergy profile build' or 'busenergy replay'"
+        )
+    return path
+
+
+def _sqlite_file(path: Path) -> StoreTarget:
+    import sqlalchemy as sa
+
+    sqlite_path(path)
     url = sa.URL.create("sqlite", database=str(path))
     return StoreTarget(url, str(path), "sqlite")
 
 
 def create_engine(target: StoreTarget) -> sa.Engine:
     """A SQLAlchemy engine for ``target`` (no connection is made yet)."""
+    import sqlalchemy as sa
+    from sqlalchemy.pool import StaticPool
+
     if target.backend == "postgresql":
         return sa.create_engine(target.url, pool_pre_ping=True)
     if target.in_memory:
@@ -118,6 +148,7 @@ def create_engine(target: StoreTarget) -> sa.Engine:
 
 def _sqlite_transactions(engine: sa.Engine) -> None:
     """Let SQLAlchemy, not the sqlite3 module, start transactions, with BEGIN IMMEDIATE."""
+    import sqlalchemy as sa
 
     @sa.event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, connection_record: Any) -> None:

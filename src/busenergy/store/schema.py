@@ -41,11 +41,10 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
-#: Schema version these tables correspond to (the number of migrations).
-SCHEMA_VERSION = 5
-
-#: Kinds of reference profile the ``profiles`` table holds.
-REFERENCE_KINDS: tuple[str, ...] = ("base", "updated", "prior")
+# The schema version these tables correspond to (the number of migrations) and the kinds
+# of reference profile the ``profiles`` table holds live in core, which imports no driver.
+from busenergy.store.core import REFERENCE_KINDS as REFERENCE_KINDS
+from busenergy.store.core import SCHEMA_VERSION as SCHEMA_VERSION
 
 metadata = sa.MetaData()
 

@@ -244,7 +244,7 @@ def load_trip_profile(store: Any, trip: str) -> RouteProfile | None:
         import sqlalchemy as sa
 
         from busenergy.store import schema
-        from busenergy.store.sqlstore import _decode_profile
+        from busenergy.store.core import _decode_profile
 
         t = schema.trip_profiles
         with engine.connect() as conn:
