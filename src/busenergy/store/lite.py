@@ -32,23 +32,16 @@ from busenergy.store.core import Clock, StoreBatch, StoreCore
 if TYPE_CHECKING:
     import sqlalchemy as sa
 
-_PROFILE_COLUMNS = (
-    "trip_count",
-    "mass_kg",
-    "measured_kwh",
-    "grid_step_m",
-    "n_points",
-    "arrays",
-    "checksum",
-    "provenance",
-    "units",
+# The rows the store reads, as the attribute rows core expects (SQLAlchemy's rows have them).
+_ProfileRow = namedtuple(
+    "_ProfileRow",
+    "id route_id kind created_at trip_count mass_kg measured_kwh grid_step_m n_points arrays "
+    "checksum provenance units",
 )
-_ProfileRow = namedtuple(  # type: ignore[misc]
-    "_ProfileRow", ("id", "route_id", "kind", "created_at", *_PROFILE_COLUMNS)
-)
-_TripProfileRow = namedtuple(  # type: ignore[misc]
+_TripProfileRow = namedtuple(
     "_TripProfileRow",
-    ("id", "trip", "route_id", "vehicle_id", "created_at", "consumed", *_PROFILE_COLUMNS),
+    "id trip route_id vehicle_id created_at consumed trip_count mass_kg measured_kwh "
+    "grid_step_m n_points arrays checksum provenance units",
 )
 _ListingRow = namedtuple(
     "_ListingRow",
