@@ -73,6 +73,10 @@ def _everything(store: StoreCore) -> dict[str, Any]:
         "states": (store.load_interval_state("401-A"), store.load_bellow_state("7")),
         "estimates": store.stored_trip_estimates("7", 0.0),
         "trip_of": store.stored_trip_id("8", 5.0),
+        "trip_profiles": [
+            None if (p := store.load_trip_profile(t.trip)) is None else p.rci_m_s2.tobytes()
+            for t in store.list_trips()
+        ],
     }
 
 
@@ -93,6 +97,11 @@ def test_each_driver_reads_what_the_other_wrote(
         other.save_trip(make_summary("t9", start_time=900.0), make_profile(kind="trip"))
     with open_store(by[writer]) as store:
         assert [t.trip for t in store.list_trips()][-1] == "t9"
+        assert store.load_trip_profile("t9") is not None
+        assert store.load_trip_profile("no such trip") is None
+    # 3 trip profiles, 2 of them consumed: load_trip_profile has all 3; "whole" (5 s) none
+    assert len(written["pending_ids"]) == 1
+    assert [p is None for p in written["trip_profiles"]] == [False, True, False, False]
     assert written["listing"][0][3] == datetime(2026, 12, 17, 8, 0, 1, 123463, tzinfo=UTC)
 
 

@@ -279,6 +279,9 @@ class StoreCore:
     def _trip_rows(self, conn: Any, route_id: str | None) -> list[dict[str, Any]]:
         raise NotImplementedError
 
+    def _trip_profile_row(self, conn: Any, trip: str) -> Any:
+        raise NotImplementedError
+
     def _pending_rows(self, conn: Any, route_id: str) -> list[Any]:
         raise NotImplementedError
 
@@ -625,6 +628,17 @@ class StoreCore:
             label = f"trip profile of trip {row.trip} (route {route_id})"
             out.append((row.trip, _decode_profile(row, route_id, "trip", label)))
         return out
+
+    def load_trip_profile(self, trip: str) -> RouteProfile | None:
+        """The trip profile of a stored trip, pending or consumed; None when it has none.
+
+        Raises :class:`ProfileError` naming the trip when it is corrupt.
+        """
+        with self._read(f"load the trip profile of trip {trip}") as conn:
+            row = self._trip_profile_row(conn, trip)
+        if row is None:
+            return None
+        return _decode_profile(row, row.route_id, "trip", f"trip profile of trip {trip}")
 
     def pending_trip_ids(self, route_id: str) -> list[str]:
         """The trips of :meth:`pending_trip_profiles`, oldest first, without their profiles."""

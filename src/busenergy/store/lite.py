@@ -71,6 +71,7 @@ _TRIP_OF = (
 _TRIP_LISTING = f"SELECT {', '.join(core.TRIP_FIELDS)} FROM trips"
 _PENDING = "FROM trip_profiles WHERE route_id = ? AND consumed = 0 ORDER BY id"
 _PENDING_PROFILES = f"SELECT {', '.join(_TripProfileRow._fields)} {_PENDING}"
+_TRIP_PROFILE = f"SELECT {', '.join(_TripProfileRow._fields)} FROM trip_profiles WHERE trip = ?"
 _PENDING_IDS = f"SELECT trip {_PENDING}"
 
 #: How a :class:`~datetime.datetime` is written: SQLAlchemy's SQLite ``DATETIME`` text.
@@ -95,6 +96,13 @@ def _datetime_from_db(value: object) -> datetime:
     if not isinstance(value, str):
         raise ValueError(f"Invalid isoformat string: {value!r}")
     return datetime.fromisoformat(value)
+
+
+def _trip_profile_row(row: tuple[Any, ...]) -> Any:
+    """A ``trip_profiles`` row with its datetime and boolean decoded, as SQLAlchemy's."""
+    profile = _TripProfileRow._make(row)
+    created_at = _datetime_from_db(profile.created_at)
+    return profile._replace(created_at=created_at, consumed=bool(profile.consumed))
 
 
 def _to_db(values: dict[str, Any]) -> dict[str, Any]:
@@ -320,14 +328,13 @@ class LiteStore(StoreCore):
             rows = conn.execute(sql, (route_id,)).fetchall()
         return [dict(zip(core.TRIP_FIELDS, row, strict=True)) for row in rows]
 
+    def _trip_profile_row(self, conn: sqlite3.Connection, trip: str) -> Any:
+        row = conn.execute(_TRIP_PROFILE, (trip,)).fetchone()
+        return None if row is None else _trip_profile_row(row)
+
     def _pending_rows(self, conn: sqlite3.Connection, route_id: str) -> list[Any]:
         rows = conn.execute(_PENDING_PROFILES, (route_id,)).fetchall()
-        out = []
-        for row in rows:
-            profile = _TripProfileRow._make(row)
-            created_at = _datetime_from_db(profile.created_at)
-            out.append(profile._replace(created_at=created_at, consumed=bool(profile.consumed)))
-        return out
+        return [_trip_profile_row(row) for row in rows]
 
     def _pending_trips(self, conn: sqlite3.Connection, route_id: str) -> list[str]:
         return [trip for (trip,) in conn.execute(_PENDING_IDS, (route_id,)).fetchall()]

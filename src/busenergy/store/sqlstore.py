@@ -43,6 +43,7 @@ _DELETE_TRIP = sa.delete(_T).where(_T.c.trip == sa.bindparam("trip"))
 _DELETE_TRIP_PROFILE = sa.delete(_TP).where(_TP.c.trip == sa.bindparam("trip"))
 _PENDING = _TP.c.route_id == sa.bindparam("route_id"), _TP.c.consumed == sa.false()
 _PENDING_IDS = sa.select(_TP.c.trip).where(*_PENDING).order_by(_TP.c.id)
+_TRIP_PROFILE = sa.select(_TP).where(_TP.c.trip == sa.bindparam("trip"))
 _PENDING_PROFILES = sa.select(_TP).where(*_PENDING).order_by(_TP.c.id)
 _IN_TRIPS = (  # not the column names: an UPDATE keeps those for its SET clause
     _TP.c.route_id == sa.bindparam("of_route"),
@@ -184,6 +185,9 @@ class Store(StoreCore):
         if route_id is not None:
             query = query.where(_T.c.route_id == route_id)
         return [dict(row) for row in conn.execute(query).mappings().all()]
+
+    def _trip_profile_row(self, conn: sa.Connection, trip: str) -> Any:
+        return conn.execute(_TRIP_PROFILE, {"trip": trip}).first()
 
     def _pending_rows(self, conn: sa.Connection, route_id: str) -> list[Any]:
         return list(conn.execute(_PENDING_PROFILES, {"route_id": route_id}).all())

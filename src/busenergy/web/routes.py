@@ -232,26 +232,13 @@ def _load(store: Any, route_id: str, kind: str) -> RouteProfile | None:
 def load_trip_profile(store: Any, trip: str) -> RouteProfile | None:
     """A stored trip's trip profile (pending or consumed), None when the store has none.
 
-    Uses the store's ``load_trip_profile`` when it has one; reads the SQL store's
-    ``trip_profiles`` table otherwise; a memory store keeps only pending trip profiles.
+    Uses the store's ``load_trip_profile`` (the SQL stores have it); a memory store keeps
+    only pending trip profiles.
     """
     loader = getattr(store, "load_trip_profile", None)
     if loader is not None:
         found: RouteProfile | None = loader(trip)
         return found
-    engine = getattr(store, "engine", None)
-    if engine is not None:
-        import sqlalchemy as sa
-
-        from busenergy.store import schema
-        from busenergy.store.core import _decode_profile
-
-        t = schema.trip_profiles
-        with engine.connect() as conn:
-            row = conn.execute(sa.select(t).where(t.c.trip == trip)).first()
-        if row is None:
-            return None
-        return _decode_profile(row, row.route_id, "trip", f"trip profile of trip {trip}")
     pending = getattr(store, "pending", None)
     if isinstance(pending, dict):
         for items in pending.values():
