@@ -118,6 +118,22 @@ def test_hostile_batches_raise_nothing_but_wire_error(data: bytes) -> None:
         assert again is None or again.vehicle_id == batch.vehicle_id
 
 
+@pytest.mark.parametrize("first", [True, False])
+def test_a_time_the_encoder_refuses_is_refused_by_the_decoder(first: bool) -> None:
+    """Regression (found by the fuzz test above): 2**62 - 1 ms decoded to a float of seconds
+    that rounds up past the encoder's limit, so a decoded batch could not be sent on."""
+    msg = valid_message(3)
+    edge = 2**62 - 1 - (0 if first else 2 * 2**31)
+    msg.t0_ms = edge
+    del msg.time_deltas_ms[:]
+    msg.time_deltas_ms.extend([0, 0] if first else [2**31, 2**31])
+    with pytest.raises(WireError, match=r"has time 4611686018427388\.0 s; times must be below"):
+        decode_batch(msg.SerializeToString())
+    msg.t0_ms = edge - 2000  # two seconds inside: decodes, and encodes again
+    batch = decode_batch(msg.SerializeToString())
+    assert decode_batch(encode_batch(batch)).samples == batch.samples
+
+
 JSON = st.recursive(
     st.none()
     | st.booleans()
