@@ -20,8 +20,10 @@ from busenergy.errors import BusEnergyError
 
 # soft_wrap: messages are never broken into several lines at the terminal width (80 columns
 # when not a terminal), so an error is one line on stderr (CONTRACT.md "Commands").
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
+# emoji=False: text is printed as it is; rich replaced ":thumbs_up:" in a file name, vehicle
+# id or route id with an emoji, even with markup off.
+out = Console(soft_wrap=True, emoji=False)
+err = Console(stderr=True, soft_wrap=True, emoji=False)
 
 
 class UsageFailure(Exception):

@@ -322,6 +322,15 @@ def test_profile_show_refuses_a_store_that_does_not_exist(tmp_path: Path):
     assert not typo.exists()
 
 
+def test_names_are_printed_as_they_are_not_as_emoji(tmp_path: Path):
+    """Regression: rich replaced ":thumbs_up:" in a file name (or a vehicle or route id) with
+    an emoji, even with markup off: an error named a file that does not exist."""
+    odd = tmp_path / "day:thumbs_up:1.sqlite"
+    result = run("profile", "show", "--store", odd)
+    assert result.exit_code == 2, result.output
+    assert str(odd) in result.stderr and "\N{THUMBS UP SIGN}" not in result.stderr
+
+
 # --------------------------------------------------------------------------- replay
 
 
