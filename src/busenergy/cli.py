@@ -21,7 +21,7 @@ from typer import _click as click  # typer (pinned, 0.26 and later) runs on its 
 from typer.core import TyperGroup
 
 from busenergy.console import UsageFailure, err, errors, out
-from busenergy.errors import BusEnergyError
+from busenergy.errors import BusEnergyError, ProfileError
 
 #: The live system's commands, which live beside their layers: command -> module whose
 #: ``register(app)`` adds it. They are registered when one of them is run or the command
@@ -180,6 +180,20 @@ def _print_read_report(stream: Any) -> None:
         err.print(f"  {line}", markup=False, highlight=False)
 
 
+def _refuse_no_rows(stream: Any, what: str) -> None:
+    """UsageFailure when the read kept no sample: a replay of files whose every row was
+    dropped (time as text, say) exited 0, and profile build blamed the geofences."""
+    report = stream.report
+    if report.rows_kept:
+        return
+    if not report.rows_read:
+        raise UsageFailure(f"the telemetry files hold no data rows; {what}")
+    raise UsageFailure(
+        f"no usable sample in the telemetry: all {report.rows_read:,} rows were dropped (the "
+        f"reader's report above says why); {what}"
+    )
+
+
 def _print_table(table: Table) -> None:
     """Print a table whole: when stdout is not a terminal (a pipe, a log file) rich would
     squeeze it into 80 columns and cut every cell to "comp…"; print it at its natural width."""
@@ -262,19 +276,23 @@ def profile_build(
         with open_store(store) as st, _open(files) as source:
             bar, update = _progress("cutting trips")
             try:
-                with bar:
-                    result = build_profile(
-                        source,
-                        route_set,
-                        route,
-                        st,
-                        grid_step_m=grid_step_m,
-                        provenance={"files": [str(f) for f in files]},
-                        settings=EngineSettings(power_sampling=power_sampling),
-                        progress=update,
-                    )
-            finally:
-                _print_read_report(source)
+                try:
+                    with bar:
+                        result = build_profile(
+                            source,
+                            route_set,
+                            route,
+                            st,
+                            grid_step_m=grid_step_m,
+                            provenance={"files": [str(f) for f in files]},
+                            settings=EngineSettings(power_sampling=power_sampling),
+                            progress=update,
+                        )
+                finally:
+                    _print_read_report(source)
+            except ProfileError:  # "no complete trip": say so when there was no sample at all
+                _refuse_no_rows(source, "no profile was built")
+                raise
         prof = result.profile
         out.print(
             f"built base profile of route {route} from {prof.trip_count} trips "
@@ -694,6 +712,7 @@ def replay_cmd(
                         engine=engine,
                     )
             _print_read_report(source)
+            _refuse_no_rows(source, "nothing was replayed")
         n_rows = writer.rows
         for problem in problems:
             err.print(f"  warning: {problem}", markup=False, highlight=False)

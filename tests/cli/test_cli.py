@@ -382,6 +382,54 @@ def test_replay_of_parquet_matches_csv(logs: Logs, store: Path, tmp_path: Path):
     pd.testing.assert_frame_equal(trips_pq, trips_csv)
 
 
+def test_replay_of_iso_8601_times_matches_seconds(logs: Logs, store: Path, tmp_path: Path):
+    """Bad-input sweep: ``time`` as ISO 8601 text (as telematics exports write it) was "not a
+    number" in every row, every row dropped, exit 0. Expected: the replay of the same times
+    in seconds, row for row (the times to the millisecond in both files)."""
+    import datetime as dt
+
+    f = logs.frame3.assign(time=np.round(logs.frame3.time, 3))
+    seconds_csv, iso_csv = tmp_path / "seconds.csv", tmp_path / "iso.csv"
+    f.to_csv(seconds_csv, index=False)
+    iso = [dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="milliseconds") for t in f.time]
+    f.assign(time=iso).to_csv(iso_csv, index=False)
+    seconds = tmp_path / "seconds.sqlite"
+    shutil.copyfile(store, seconds)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    _, pred_s, trips_s = replay(logs, seconds, tmp_path / "a", seconds_csv)
+    result, pred_i, trips_i = replay(logs, store, tmp_path / "b", iso_csv)
+    assert "not numbers" not in result.stderr, result.stderr
+    assert len(trips_i) == len(VEHICLES) * N_TRIPS
+    pd.testing.assert_frame_equal(trips_i, trips_s, check_exact=True)
+    pd.testing.assert_frame_equal(pred_i, pred_s, check_exact=True)
+
+
+@pytest.mark.parametrize("content", ["every row dropped", "header only"])
+def test_telemetry_without_a_usable_sample_is_an_error(
+    logs: Logs, store: Path, tmp_path: Path, content: str
+):
+    """Bad-input sweep: a replay that kept 0 rows (every ``time`` text, or no rows) exited 0
+    with an empty output, and profile build blamed the routes file's geofences. Expected:
+    exit 2 with one line saying there was no usable sample, and nothing stored."""
+    part = logs.frame3.head(50)
+    bad = part.assign(time="12 o'clock") if content == "every row dropped" else part.head(0)
+    path = tmp_path / "bad.csv"
+    bad.to_csv(path, index=False)
+    before = store_counts(store)
+    replayed = run("replay", "--routes", logs.routes, "--store", store, "--out",
+                   tmp_path / "p.csv", path)  # fmt: skip
+    built = run("profile", "build", "--routes", logs.routes, "--route", "T-A", "--store", store,
+                path)  # fmt: skip
+    why = "all 50 rows were dropped" if content == "every row dropped" else "hold no data rows"
+    for result, what in ((replayed, "nothing was replayed"), (built, "no profile was built")):
+        assert result.exit_code == 2, result.output
+        last = result.stderr.strip().splitlines()[-1]
+        assert last.startswith("busenergy: error: ") and last.endswith(what), last
+        assert why in last, last
+    assert store_counts(store) == before
+
+
 def test_replay_of_files_split_by_vehicle_and_format(logs: Logs, store: Path, tmp_path: Path):
     """Several files in one replay (one CSV, one Parquet) are merged in time order."""
     whole = tmp_path / "whole.sqlite"

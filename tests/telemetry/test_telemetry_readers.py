@@ -487,6 +487,54 @@ def test_a_parquet_time_column_of_timestamps_is_read_as_seconds(
     assert got.frame["time"].iloc[0] == pytest.approx(1_700_000_000.0, abs=1e-3)
 
 
+def _iso(seconds: float, offset_h: int | None) -> str:
+    """``seconds`` as ISO 8601 text: without an offset (UTC), with Z (0) or +hh:00."""
+    import datetime as dt
+
+    zone = dt.timezone(dt.timedelta(hours=offset_h or 0))
+    text = dt.datetime.fromtimestamp(seconds, zone).isoformat(timespec="milliseconds")
+    if offset_h is None:
+        return text[: -len("+00:00")]
+    return text.replace("+00:00", "Z") if offset_h == 0 else text
+
+
+@pytest.mark.parametrize("reader", ["table", "stream"])
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_iso_8601_text_in_time_is_read_as_epoch_seconds(
+    tmp_path: Path, reader: str, fmt: str
+) -> None:
+    """Regression (bad-input sweep): a telematics export's ``time`` as ISO 8601 text
+    (``2023-11-14T22:13:20.000``) was "not a number" in every row: every row dropped, exit 0.
+
+    Expected: the same seconds as the numeric file, to the millisecond, whether the text has
+    no offset (taken as UTC), Z or +02:00, mixed in one column; a cell that is neither a
+    number nor a time is still counted and named."""
+    from busenergy.telemetry.stream import open_telemetry
+
+    frame = make_frame(30)
+    offsets = [None, 0, 2] * 10
+    text = [_iso(t, o) for t, o in zip(frame["time"], offsets, strict=True)]
+    text[7] = "not a time"
+    odd = frame.assign(time=text)
+    path = tmp_path / f"iso.{fmt}"
+    if fmt == "csv":
+        odd.to_csv(path, index=False)
+    else:
+        odd.to_parquet(path, index=False)
+    if reader == "table":
+        got = read_telemetry([path])
+        times, report = got.frame["time"].to_numpy(), got.report
+    else:
+        with open_telemetry([path]) as stream:
+            chunks = [c for c in stream.chunks()]
+            report = stream.report
+        times = np.concatenate([c.frame["time"].to_numpy() for c in chunks])
+    wanted = np.delete(np.round(frame["time"].to_numpy(), 3), 7)
+    np.testing.assert_allclose(np.sort(times), np.sort(wanted), rtol=0, atol=5e-4)
+    assert report.unparseable == {"time": 1}, report.unparseable
+    assert any("'not a time'" in n for n in report.notes), report.notes
+
+
 @pytest.mark.parametrize("reader", ["table", "stream"])
 def test_time_in_milliseconds_is_noted(tmp_path: Path, reader: str) -> None:
     """Regression: a file with UNIX milliseconds in ``time`` was read without a word; the

@@ -704,7 +704,7 @@ def _convert(
         if name in TEXT_COLUMNS:
             data[name] = pd.Series(_to_text(values), dtype=object)
         else:
-            floats, n_bad, example = _to_float(values)
+            floats, n_bad, example = (_time_to_float if name == "time" else _to_float)(values)
             data[name] = pd.Series(floats, dtype=np.float64)
             if n_bad:
                 unparseable[name] = n_bad
@@ -783,7 +783,7 @@ def _convert_arrow(
         if name in TEXT_COLUMNS:
             arrays.append(_text_arrow(values))
         else:
-            floats, n_bad, example = _to_float(values)
+            floats, n_bad, example = (_time_to_float if name == "time" else _to_float)(values)
             arrays.append(pa.array(floats))
             if n_bad:
                 unparseable[name] = n_bad
@@ -956,6 +956,33 @@ def _to_float(values: Any) -> tuple[FloatArray, int, str]:
     n_bad = int(bad.sum())
     example = str(cells[bad].iloc[0]) if n_bad else ""
     return num, n_bad, example
+
+
+def _time_to_float(values: Any) -> tuple[FloatArray, int, str]:
+    """The ``time`` column as seconds: :func:`_to_float`, and ISO 8601 text read as UNIX epoch
+    seconds (``2026-01-12T05:00:00.25``, with ``Z`` or ``+01:00``; a time without an offset
+    is taken as UTC, as a Parquet timestamp without a time zone is). Telematics exports
+    often write time so; every such row was dropped as "time not a number" (bad-input
+    sweep). Returns (seconds, cells neither a number nor a time, one of them)."""
+    seconds, n_bad, example = _to_float(values)
+    if not n_bad:
+        return seconds, 0, ""
+    import pandas as pd
+
+    if isinstance(values, pa.ChunkedArray | pa.Array):
+        values = values.cast(pa.string()).to_numpy(zero_copy_only=False)
+    text = pd.Series(values, dtype=object).fillna("").astype(str).str.strip()
+    failed = np.isnan(seconds)
+    when = pd.to_datetime(text[failed], format="ISO8601", utc=True, errors="coerce")
+    parsed = when.notna().to_numpy()
+    if not parsed.any():
+        return seconds, n_bad, example
+    instants = pa.array(when[parsed])  # timestamp[unit, tz=UTC]: seconds as the Parquet path
+    seconds = seconds.copy()
+    seconds[np.flatnonzero(failed)[parsed]] = _time_seconds(instants)
+    left = text[np.isnan(seconds)]
+    left = left[~left.isin(NULL_TOKENS)]
+    return seconds, len(left), str(left.iloc[0]) if len(left) else ""
 
 
 #: Largest ``time`` read as seconds without a note: 1e11 s after any origin is over 3000

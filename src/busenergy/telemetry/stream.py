@@ -67,7 +67,7 @@ from busenergy.telemetry.readers import (
     _is_empty,
     _read_header,
     _suffix,
-    _to_float,
+    _time_to_float,
     _unique_names,
     arrow_codes,
     arrow_numbers,
@@ -335,7 +335,7 @@ def _open_parquet(index: int, path: Path, label: str, unit_rows: int, spill_dir:
                 batch_size=unit_rows, row_groups=[rg], columns=["time", "vehicle_id"]
             )
             for part in _exact_slices(batches, unit_rows):
-                times, _, _ = _to_float(part.column("time"))
+                times, _, _ = _time_to_float(part.column("time"))
                 codes, ids = _vehicle_codes(part.column("vehicle_id"))
                 f.scan(rg, first, times, codes, ids)
                 first += part.num_rows
