@@ -388,8 +388,9 @@ def profile_show(
     with _errors():
         from busenergy.store import open_store
 
+        corrupt: list[str] = []  # listed after the table: one damaged row hid every other
         with open_store(store, create=False) as st:
-            infos = st.list_profiles(route)
+            infos = st.list_profiles(route, corrupt=corrupt)
         table = Table(title=f"profiles in {store}")
         for col in ("id", "route", "kind", "trips", "points", "created"):
             table.add_column(col)
@@ -398,6 +399,8 @@ def profile_show(
                 str(p.id), p.route_id, p.kind, str(p.trip_count), str(p.n_points), str(p.created_at)
             )
         _print_table(table)
+        for problem in corrupt:
+            err.print(f"warning: {problem}", markup=False, highlight=False)
 
 
 @profile_app.command("map")

@@ -311,6 +311,22 @@ def test_profile_show_lists_the_base_profiles(store: Path):
     assert "T-B" in only.stdout and "T-A" not in only.stdout
 
 
+def test_profile_show_lists_the_others_when_one_row_is_corrupt(store: Path):
+    """Bad-input sweep: one profile row with text in its trip count made ``profile show``
+    an error, and no profile was listed. Expected: the intact ones in the table, a warning
+    naming the damaged one and what to do, exit 0."""
+    with sqlite3.connect(store) as conn:
+        conn.execute("UPDATE profiles SET trip_count = 'x' WHERE route_id = 'T-A'")
+    conn.close()
+    result = run("profile", "show", "--store", store)
+    assert result.exit_code == 0, result.output
+    assert [ln for ln in result.stdout.splitlines() if " base " in ln and "T-B" in ln]
+    assert not [ln for ln in result.stdout.splitlines() if "T-A" in ln]
+    (warning,) = result.stderr.strip().splitlines()
+    assert warning.startswith("warning: base profile 1 of route T-A is corrupt (trip_count")
+    assert warning.endswith("rebuild it with 'busenergy profile build'")
+
+
 def test_profile_show_refuses_a_store_that_does_not_exist(tmp_path: Path):
     """Issue 7 (5): ``profile show --store typo.sqlite`` created an empty store."""
     typo = tmp_path / "typo.sqlite"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 from typing import Any
 
 import numpy as np
@@ -238,6 +239,9 @@ def test_a_number_column_holding_text_is_corrupt_not_a_traceback(
             store.load_profile("401-A", "base")
         with pytest.raises(ProfileError, match=message):
             store.list_profiles()
+        corrupt: list[str] = []  # or left out of the listing and named (profile show)
+        assert store.list_profiles(corrupt=corrupt) == []
+        assert len(corrupt) == 1 and re.match(message, corrupt[0]), corrupt
         with pytest.raises(ProfileError, match=r"no usable profile for route 401-A: base") as e:
             store.active_profile("401-A")
         assert str(e.value).count("rebuild") == 1, "the advice once, not twice"

@@ -460,11 +460,26 @@ class StoreCore:
             self._insert_profile(conn, values)
             self._mark_consumed(conn, profile.route_id, consumed_trips)
 
-    def list_profiles(self, route_id: str | None = None) -> list[ProfileInfo]:
-        """Metadata of the stored reference profiles, by route then id (oldest first)."""
+    def list_profiles(
+        self, route_id: str | None = None, *, corrupt: list[str] | None = None
+    ) -> list[ProfileInfo]:
+        """Metadata of the stored reference profiles, by route then id (oldest first).
+
+        A row whose numbers do not decode raises :class:`ProfileError` naming it; with a
+        ``corrupt`` list, it is left out and the message appended there instead (``profile
+        show`` lists the others and warns).
+        """
         with self._read("list profiles") as conn:
             rows = self._profile_rows(conn, route_id)
-        return [_profile_info(r) for r in rows]
+        out = []
+        for r in rows:
+            try:
+                out.append(_profile_info(r))
+            except ProfileError as exc:
+                if corrupt is None:
+                    raise
+                corrupt.append(str(exc))
+        return out
 
     def active_profile(self, route_id: str) -> ActiveProfile | None:
         """The profile a new trip of ``route_id`` should use (SYSTEM.md 8).
