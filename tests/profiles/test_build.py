@@ -22,6 +22,7 @@ from busenergy.profiles import (
     trip_profile,
     updated_profile,
 )
+from busenergy.profiles.build import MIN_GRID_STEPS
 
 M0 = 19000.0
 
@@ -337,6 +338,23 @@ def test_build_base_profile_errors_are_helpful() -> None:
         r"energy \(battery_energy_j\[-1\]\) is zero\)",
     ):
         build_base_profile([zero], "401-A", unladen_mass_kg=M0)
+
+
+def test_a_grid_step_too_coarse_for_the_route_is_refused() -> None:
+    """Bad-input sweep: ``profile build --grid-step-m 1e9`` built a profile of 2 points
+    (one segment) without a word. Expected: at least MIN_GRID_STEPS steps, or an error
+    saying the largest step that gives them."""
+    records = [make_record(1000.0, trip_id="a")]
+    res = build_base_profile(records, "401-A", unladen_mass_kg=M0, grid_step_m=100.0)
+    assert res.profile.n_points == MIN_GRID_STEPS + 1
+    with pytest.raises(
+        ProfileError,
+        match=r"grid step 100\.1 m gives fewer than 10 steps over route '401-A' \(1000 m\); "
+        r"give a grid step of at most 100 m",
+    ):
+        build_base_profile(records, "401-A", unladen_mass_kg=M0, grid_step_m=100.1)
+    with pytest.raises(ProfileError, match="grid step 1e\\+09 m gives fewer than 10 steps"):
+        build_base_profile(records, "401-A", unladen_mass_kg=M0, grid_step_m=1e9)
 
 
 def test_default_step_is_clipped() -> None:

@@ -319,6 +319,10 @@ def _context_facts(record: TripRecord) -> dict[str, float]:
     }
 
 
+#: Fewest grid steps a base profile built with a given grid step may have [1].
+MIN_GRID_STEPS = 10
+
+
 def distance_grid(length_m: float, grid_step_m: float) -> tuple[FloatArray, float]:
     """Uniform grid 0..length_m whose last point is ``length_m`` exactly.
 
@@ -878,6 +882,13 @@ def build_base_profile_streaming(
         else _check_positive("grid_step_m", grid_step_m)
     )
     length = float(np.mean([f.length_m for f in healthy]))
+    if grid_step_m is not None and wanted > length / MIN_GRID_STEPS:
+        # a step of 1e9 m gave a profile of 2 points, one segment, without a word
+        raise ProfileError(
+            f"grid step {wanted:g} m gives fewer than {MIN_GRID_STEPS} steps over route "
+            f"{route_id!r} ({length:.0f} m); give a grid step of at most "
+            f"{length / MIN_GRID_STEPS:.4g} m, or none (the mean sample spacing, 1-20 m)"
+        )
     # the profile's grid: average_profiles(trips, length_m=length, grid_step_m=wanted)
     grid, step = distance_grid(length, wanted)
     # the RMSE curve's grid: rmse_curve(trips), i.e. the mean length (the same: a trip

@@ -104,6 +104,29 @@ class Zone:
             raise RoutesError(f"{where}: {exc}") from None
 
 
+#: Optional numeric keys of a route: (key, lowest, highest, an example); the lowest is
+#: excluded when it is 0. Out of range they were accepted without a word, then ignored (a
+#: negative ``length_m``) or used.
+_OPTIONAL_NUMBERS: tuple[tuple[str, float, float, str], ...] = (
+    ("length_m", 0.0, math.inf, "length_m = 8600"),
+    ("battery_capacity_kwh", 0.0, math.inf, "battery_capacity_kwh = 350"),
+    ("utc_offset_h", -14.0, 14.0, "utc_offset_h = 1"),
+)
+
+
+def _check_optional_number(
+    route_id: str, key: str, value: Any, low: float, high: float, example: str
+) -> None:
+    """RoutesError unless ``value`` is a finite number in range (see _OPTIONAL_NUMBERS)."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    above = number and (value > low if low == 0 else value >= low)
+    if not (above and math.isfinite(value) and value <= high):
+        span = f"> {low:g}" if math.isinf(high) else f"from {low:g} to {high:g}"
+        raise RoutesError(
+            f"route {route_id!r}: {key} must be a number {span} (e.g. {example}), got {value!r}"
+        )
+
+
 @dataclass(frozen=True)
 class Route:
     """One route (one direction) of the routes file.
@@ -145,6 +168,10 @@ class Route:
                 f"route {self.id!r}: mean_load_kg must be a number >= 0 (the mean load on "
                 f"board, driver and passengers, in kg, e.g. mean_load_kg = 1575), got {load!r}"
             )
+
+        for key, low, high, example in _OPTIONAL_NUMBERS:
+            if key in self.extra:
+                _check_optional_number(self.id, key, self.extra[key], low, high, example)
 
     @property
     def mean_load_kg(self) -> float:
