@@ -98,6 +98,27 @@ async def test_bad_bodies_get_4xx_with_a_message_are_counted_and_the_service_goe
     assert r.status_code == 202 and r.json()["outcome"] == "accepted"
 
 
+@pytest.mark.parametrize("vehicle_id", ["bus.1", "bus 1", "bus/1", "bus*", "bus>", "b\x00"])
+async def test_a_vehicle_id_that_names_no_subject_is_refused(client, service, batches, vehicle_id):
+    """Bad-input sweep: vehicle ids with NUL or NATS/MQTT subject characters were taken over
+    HTTP, though the bus's predictions go out on busenergy.predictions.<vehicle_id>."""
+    import dataclasses
+
+    def of(vid: str) -> TelemetryBatch:
+        samples = tuple(s._replace(vehicle_id=vid) for s in batches[0].samples)
+        return dataclasses.replace(batches[0], vehicle_id=vid, samples=samples)
+
+    batch = of(vehicle_id)
+    for r in (
+        await post_pb(client, batch),
+        await client.post("/api/telemetry", json=batch_to_json(batch)),
+    ):
+        assert r.status_code == 400, r.text
+        assert "cannot be a NATS subject token or MQTT topic level" in r.json()["detail"]
+    assert service.health()["samples_processed"] == 0
+    assert (await post_pb(client, of("Bus-1_a"))).json()["outcome"] == "accepted"
+
+
 async def test_a_chunked_body_over_the_limit_is_refused_without_reading_it_all(client):
     sent = 0
 

@@ -130,24 +130,35 @@ def _media_type(request_type: str | None) -> str:
 
 def decode_message(body: bytes, kind: Literal["protobuf", "json"], limit: int) -> TelemetryBatch:
     """Decode one telemetry message; :class:`BadMessage` (400/413) when it cannot be taken."""
+    from busenergy.uplink.protocol import UplinkError, check_vehicle_id
     from busenergy.wire import WireError, batch_from_json, decode_batch
 
     if len(body) > limit:
         raise BadMessage(413, f"message of {len(body)} bytes exceeds the limit of {limit} bytes")
     try:
         if kind == "protobuf":
-            return decode_batch(body, max_bytes=limit)
-        try:
-            data = json.loads(body)
-        except (ValueError, RecursionError) as exc:
-            raise BadMessage(400, f"body is not JSON: {exc}") from None
-        if not isinstance(data, dict):
-            raise BadMessage(400, f"a JSON telemetry batch is an object, got {type(data).__name__}")
-        return batch_from_json(data)
+            batch = decode_batch(body, max_bytes=limit)
+        else:
+            try:
+                data = json.loads(body)
+            except (ValueError, RecursionError) as exc:
+                raise BadMessage(400, f"body is not JSON: {exc}") from None
+            if not isinstance(data, dict):
+                kind_of = type(data).__name__
+                raise BadMessage(400, f"a JSON telemetry batch is an object, got {kind_of}")
+            batch = batch_from_json(data)
     except WireError as exc:
         raise BadMessage(400, str(exc)) from None
     except ValueError as exc:  # a record that cannot be made (e.g. negative seq)
         raise BadMessage(400, f"invalid telemetry batch: {exc}") from None
+    # the bus's predictions go out on busenergy.predictions.<vehicle_id> (CONTRACT.md), as its
+    # telemetry comes in on the brokers: an id with '.', '/', a wildcard, a blank or NUL
+    # names no subject or topic (it was taken over HTTP, bad-input sweep)
+    try:
+        check_vehicle_id(batch.vehicle_id)
+    except UplinkError as exc:
+        raise BadMessage(400, str(exc)) from None
+    return batch
 
 
 async def _read_body(request: Request, limit: int) -> bytes:
