@@ -194,6 +194,14 @@ def _refuse_no_rows(stream: Any, what: str) -> None:
     )
 
 
+def _no_trip_hint(stream: Any, routes: Any) -> str | None:
+    """What the telemetry's positions and speeds say about finding no trip (one more pass)."""
+    from busenergy.engine.replay import telemetry_extent
+    from busenergy.routes.hints import no_trip_hint
+
+    return no_trip_hint(routes, telemetry_extent(stream))
+
+
 def _print_table(table: Table) -> None:
     """Print a table whole: when stdout is not a terminal (a pipe, a log file) rich would
     squeeze it into 80 columns and cut every cell to "comp…"; print it at its natural width."""
@@ -290,8 +298,11 @@ def profile_build(
                         )
                 finally:
                     _print_read_report(source)
-            except ProfileError:  # "no complete trip": say so when there was no sample at all
+            except ProfileError as exc:  # "no complete trip": say so when there was no sample
                 _refuse_no_rows(source, "no profile was built")
+                hint = _no_trip_hint(source, route_set) if "no complete trip" in str(exc) else None
+                if hint:
+                    raise UsageFailure(f"{exc}; {hint}") from None
                 raise
         prof = result.profile
         out.print(
@@ -716,10 +727,13 @@ def replay_cmd(
                     )
             _print_read_report(source)
             _refuse_no_rows(source, "nothing was replayed")
+            hint = _no_trip_hint(source, route_set) if not trip_rows.count else None
         n_rows = writer.rows
         for problem in problems:
             err.print(f"  warning: {problem}", markup=False, highlight=False)
         _print_trips(list(trip_rows.last), trip_rows.count)
+        if hint:
+            err.print(f"  hint: {hint}", markup=False, highlight=False)
         flagged = {k: v for k, v in counters.items() if v and k not in ("samples", "accepted")}
         out.print(
             f"{counters.get('samples', 0):,} samples, {n_rows:,} prediction rows, "

@@ -446,6 +446,21 @@ def test_telemetry_without_a_usable_sample_is_an_error(
     assert store_counts(store) == before
 
 
+def test_a_replay_without_trips_says_what_the_positions_show(
+    logs: Logs, store: Path, tmp_path: Path
+):
+    """Bad-input sweep: lat and lon swapped gave "no trips detected" and nothing more."""
+    f = logs.frame3
+    swapped = tmp_path / "swapped.csv"
+    f.rename(columns={"lat": "lon", "lon": "lat"}).to_csv(swapped, index=False)
+    result, _, trips = replay(logs, store, tmp_path, swapped)
+    assert len(trips) == 0 and "no trips detected" in result.stdout
+    assert "hint: the GPS positions (lat " in result.stderr
+    assert "would be with lat and lon swapped: check the lat and lon columns" in result.stderr
+    clean, _, _ = replay(logs, store, tmp_path, logs.day3)
+    assert "hint:" not in clean.stderr
+
+
 def test_replay_of_files_split_by_vehicle_and_format(logs: Logs, store: Path, tmp_path: Path):
     """Several files in one replay (one CSV, one Parquet) are merged in time order."""
     whole = tmp_path / "whole.sqlite"

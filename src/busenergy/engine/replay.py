@@ -40,6 +40,7 @@ from busenergy.telemetry import TelemetryTable
 if TYPE_CHECKING:
     import pandas as pd
 
+    from busenergy.routes.hints import Extent
     from busenergy.telemetry.stream import TableStream, TelemetryStream
 
 #: What the replay and the profile build read: a whole table or a stream of chunks.
@@ -268,6 +269,27 @@ def run_replay(
                 after_chunk=batch.commit_if_due,
             )  # fmt: skip
     return fleet.counters(), list(fleet.profiles.problems) + ([notice] if notice else [])
+
+
+def telemetry_extent(data: Telemetry) -> Extent:
+    """The range of positions and speeds in ``data``: one more pass over it (a command runs it
+    only when it found no trip, for :func:`busenergy.routes.hints.no_trip_hint`)."""
+    from busenergy.routes.hints import Extent
+    from busenergy.telemetry.readers import arrow_numbers
+    from busenergy.telemetry.stream import as_stream
+
+    extent = Extent()
+    for chunk in as_stream(data).chunks(columnar=True):
+        if hasattr(chunk, "table"):
+            columns = [arrow_numbers(chunk.table.column(c)) for c in ("lat", "lon", "speed")]
+        else:
+            columns = [chunk.frame[c].to_numpy(dtype=np.float64) for c in ("lat", "lon", "speed")]
+        ranges = []
+        for values in columns:
+            finite = values[np.isfinite(values)]
+            ranges += [float(finite.min()), float(finite.max())] if len(finite) else [np.nan] * 2
+        extent = extent.merge(Extent(*ranges))
+    return extent
 
 
 #: How long the replay's store writes are held in one transaction at most [s] (other
