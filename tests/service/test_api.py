@@ -119,6 +119,23 @@ async def test_a_vehicle_id_that_names_no_subject_is_refused(client, service, ba
     assert (await post_pb(client, of("Bus-1_a"))).json()["outcome"] == "accepted"
 
 
+async def test_a_long_vehicle_id_is_refused_without_echoing_it_all(client, batches):
+    """Bad-input sweep: an error echoed a 60 kB vehicle id whole."""
+    import dataclasses
+
+    vid = "b" * 50_000
+    samples = tuple(s._replace(vehicle_id=vid) for s in batches[0].samples[:2])
+    batch = dataclasses.replace(batches[0], vehicle_id=vid, samples=samples)
+    r = await client.post("/api/telemetry", json=batch_to_json(batch))
+    assert r.status_code == 400
+    detail = r.json()["detail"]
+    assert "has 50000 characters; at most 128" in detail and len(detail) < 200, detail
+    ok = "b" * 128
+    samples = tuple(s._replace(vehicle_id=ok) for s in batches[0].samples)
+    batch = dataclasses.replace(batches[0], vehicle_id=ok, samples=samples)
+    assert (await post_pb(client, batch)).json()["outcome"] == "accepted"
+
+
 async def test_a_chunked_body_over_the_limit_is_refused_without_reading_it_all(client):
     sent = 0
 
@@ -257,3 +274,12 @@ def test_api_settings_are_validated():
     with pytest.raises(ValueError, match="keepalive_s"):
         ApiSettings(keepalive_s=0.0)
     assert math.isfinite(ApiSettings().keepalive_s)
+
+
+def test_a_refusal_reason_quoting_a_long_input_is_cut():
+    from busenergy.service.api import MAX_REASON_CHARS, BadMessage
+
+    reason = BadMessage(400, "field holds " + "x" * 5000).reason
+    assert reason.startswith("field holds xxx") and reason.endswith("... (4512 more characters)")
+    assert len(reason) == MAX_REASON_CHARS + len("... (4512 more characters)")
+    assert BadMessage(400, "short").reason == "short"

@@ -106,9 +106,16 @@ class BadMessage(Exception):
     """A telemetry message that cannot be taken: HTTP status and a one-line reason."""
 
     def __init__(self, status: int, reason: str) -> None:
+        if len(reason) > MAX_REASON_CHARS:  # a reason that quotes a long input, cut
+            cut = len(reason) - MAX_REASON_CHARS
+            reason = f"{reason[:MAX_REASON_CHARS]}... ({cut} more characters)"
         super().__init__(reason)
         self.status = status
         self.reason = reason
+
+
+#: Longest reason an ingest refusal gives [characters].
+MAX_REASON_CHARS = 500
 
 
 def _json(content: Any, status_code: int = 200) -> Response:

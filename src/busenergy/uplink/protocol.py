@@ -76,6 +76,10 @@ UNAVAILABLE: Final = "unavailable"
 #: Characters a vehicle id may not contain to be one subject token / one topic level.
 _FORBIDDEN: Final = frozenset(" \t\r\n.*>/+#\x00")
 
+#: Longest vehicle id [characters]: a subject's whole control line is 4 KB on NATS, and a
+#: message naming a 60 kB id (the HTTP body limit) echoed all of it.
+MAX_VEHICLE_ID_CHARS: Final = 128
+
 
 class UplinkError(BusEnergyError, ConnectionError):
     """The link is down, or a message was not acknowledged.
@@ -209,6 +213,12 @@ def check_kind(kind: str) -> None:
 
 def check_vehicle_id(vehicle_id: str) -> None:
     """Raise :class:`UplinkError` for a vehicle id that cannot name a subject or topic."""
+    if len(vehicle_id) > MAX_VEHICLE_ID_CHARS:
+        raise UplinkError(
+            f"vehicle id {vehicle_id[:40]!r}... has {len(vehicle_id)} characters; at most "
+            f"{MAX_VEHICLE_ID_CHARS} make a NATS subject token or MQTT topic level",
+            transient=False,
+        )
     bad = sorted(_FORBIDDEN.intersection(vehicle_id))
     if not vehicle_id or bad:
         raise UplinkError(
@@ -248,6 +258,7 @@ def mqtt_topic(kind: str, vehicle_id: str, prefix: str = PREFIX) -> str:
 __all__ = [
     "DELIVERED",
     "KINDS",
+    "MAX_VEHICLE_ID_CHARS",
     "PREFIX",
     "PREFIX_ENV",
     "REJECTED",
