@@ -923,13 +923,14 @@ def test_corrupt_profile_is_passed_over_with_a_warning(logs: Logs, store: Path, 
     np.testing.assert_allclose(joined.measured_kwh, joined.true_kwh, rtol=0.01)
 
 
-def test_a_corrupt_pending_trip_profile_stops_its_routes_updates_not_the_replay(
+def test_a_corrupt_pending_trip_profile_is_set_aside_and_the_route_goes_on_learning(
     logs: Logs, store: Path, tmp_path: Path
 ):
     """Regression: a stored trip profile (one trip's data waiting for the next to make an
     updated profile) that is corrupt ended the whole replay with exit 2 at the route's next
-    trip. Expected: a warning naming it and what to do, the route's profile not updated,
-    every trip predicted and stored, the other route still learning."""
+    trip; then (session 7) it stopped the route's updates until its row was deleted by hand.
+    Expected: a warning naming it, the row kept but set aside (consumed), every trip
+    predicted and stored, and both routes learning from their other trips."""
     frame = logs.frame3[logs.frame3.vehicle_id == "bus1"]
     truth = logs.truth3[logs.truth3.vehicle_id == "bus1"]
     first = truth[truth.route_id == "T-A"].sort_values("end_time").iloc[0]
@@ -947,13 +948,27 @@ def test_a_corrupt_pending_trip_profile_stops_its_routes_updates_not_the_replay(
     warnings = [ln.strip() for ln in result.stderr.splitlines() if "warning:" in ln]
     assert warnings == [
         f"warning: trip profile of trip {trip} (route T-A) is corrupt (checksum mismatch); "
-        "route T-A's profile is not updated from new trips while it is pending (delete its "
-        "row from the store's trip_profiles table)"
+        "set aside (marked consumed, its row kept): route T-A's profile is updated from its "
+        "other trips"
     ], result.stderr
     assert len(trips) == len(truth) - 1 and (trips.status == "complete").all()
     flags = {r: ";".join(trips[trips.route_id == r]["flags"].fillna("")) for r in ("T-A", "T-B")}
-    assert "profile_updated" not in flags["T-A"]
     assert "profile_updated" in flags["T-B"]
+    rest_a = list(trips[trips.route_id == "T-A"]["trip"])
+    with sqlite3.connect(store) as conn:
+        kept = conn.execute("SELECT consumed FROM trip_profiles WHERE trip = ?", (trip,)).fetchall()
+        pending = conn.execute(
+            "SELECT trip FROM trip_profiles WHERE NOT consumed AND route_id = 'T-A'"
+        ).fetchall()
+    conn.close()
+    assert kept == [(1,)], "the corrupt row is kept, consumed"
+    assert [t for (t,) in pending] == rest_a, "T-A's new trip waits for the next one"
+    # a later week: T-A's next trip and the one waiting make an updated profile
+    later = tmp_path / "later.csv"
+    frame.assign(time=frame["time"] + 7 * DAY_S).to_csv(later, index=False)
+    result, _, trips = replay(logs, store, tmp_path, later)
+    assert "warning:" not in result.stderr, result.stderr
+    assert "profile_updated" in ";".join(trips[trips.route_id == "T-A"]["flags"].fillna(""))
 
 
 def test_corrupt_updated_profile_falls_back_to_base(logs: Logs, store: Path, tmp_path: Path):

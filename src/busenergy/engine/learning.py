@@ -337,13 +337,25 @@ class Learner:
         return ids
 
     def _pending(self, route_id: str) -> list[tuple[str, RouteProfile]]:
-        """The route's pending trip profiles; none (and a problem said once) when one of
-        them is corrupt: the route's profile is then not updated, but the engine goes on
-        (a corrupt stored trip profile ended the whole replay with an error)."""
+        """The route's pending trip profiles. A corrupt one (a stored trip profile that
+        fails its checksum or shape) is set aside: marked consumed, its row kept, a problem
+        said, and the others are used, so that the route goes on learning. A corrupt stored
+        trip profile ended the whole replay with an error once, and then stopped the route's
+        updates for good until its row was deleted by hand (bad-input sweep). When a store
+        cannot say which one is corrupt, the route's profile is not updated meanwhile."""
         try:
             return self.store.pending_trip_profiles(route_id)
         except ProfileError as exc:
             self.failed_updates += 1
+            corrupt = self._corrupt_pending(route_id)
+            if corrupt:
+                self.store.consume_trip_profiles(route_id, corrupt)
+                self._forget(corrupt)
+                self.profiles.problems.append(
+                    f"{exc}; set aside (marked consumed, its row kept): route {route_id}'s "
+                    "profile is updated from its other trips"
+                )
+                return self._pending(route_id)
             problem = (
                 f"{exc}; route {route_id}'s profile is not updated from new trips while it "
                 "is pending (delete its row from the store's trip_profiles table)"
@@ -351,6 +363,21 @@ class Learner:
             if problem not in self.profiles.problems:
                 self.profiles.problems.append(problem)
             return []
+
+    def _corrupt_pending(self, route_id: str) -> list[str]:
+        """The route's pending trip profiles that do not decode, when the store can load
+        them one by one (the SQL stores' ``load_trip_profile``); else none."""
+        load = getattr(self.store, "load_trip_profile", None)
+        ids = getattr(self.store, "pending_trip_ids", None)
+        if load is None or ids is None:
+            return []
+        corrupt = []
+        for trip in ids(route_id):
+            try:
+                load(trip)
+            except ProfileError:
+                corrupt.append(trip)
+        return corrupt
 
     def _post_process(self, route_id: str, mass_kg: float) -> bool:
         ids = self._pending_ids(route_id)
