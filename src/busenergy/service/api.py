@@ -114,7 +114,7 @@ class BadMessage(Exception):
         self.reason = reason
 
 
-#: Longest reason an ingest refusal gives [characters].
+#: Longest reason an ingest refusal gives, in characters [1].
 MAX_REASON_CHARS = 500
 
 

@@ -223,24 +223,8 @@ def open_sqlalchemy_store(
     """Open (and create or migrate) the store at ``url_or_path`` on SQLAlchemy.
 
     :func:`busenergy.store.open_store` calls it for URLs and ``:memory:``, and to create or
-    migrate a SQLite file before :class:`~busenergy.store.lite.LiteStore` opens it.
-
-    Parameters
-    ----------
-    url_or_path : str
-        A SQLite file path (created when missing; its folder must exist), ``:memory:``,
-        ``sqlite:///PATH`` or ``postgresql://user@host/db`` (driven by psycopg 3).
-    clock : callable, optional
-        Returns the current time as an aware datetime (default: UTC now).
-    create : bool
-        False for commands that only read: a SQLite file that does not exist is refused
-        (a typo must not leave an empty store behind) instead of created.
-
-    Raises
-    ------
-    StoreError
-        When the store cannot be reached, is not a busenergy store, is newer than the
-        code, or (``create=False``) does not exist; the message says what to do.
+    migrate a SQLite file before :class:`~busenergy.store.lite.LiteStore` opens it; the
+    parameters and the errors are :func:`~busenergy.store.open_store`'s.
     """
     target = connect.resolve(url_or_path)
     if target.backend == "sqlite" and not target.in_memory:

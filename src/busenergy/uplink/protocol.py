@@ -76,7 +76,7 @@ UNAVAILABLE: Final = "unavailable"
 #: Characters a vehicle id may not contain to be one subject token / one topic level.
 _FORBIDDEN: Final = frozenset(" \t\r\n.*>/+#\x00")
 
-#: Longest vehicle id [characters]: a subject's whole control line is 4 KB on NATS, and a
+#: Longest vehicle id, in characters [1]: a subject's whole control line is 4 KB on NATS, and a
 #: message naming a 60 kB id (the HTTP body limit) echoed all of it.
 MAX_VEHICLE_ID_CHARS: Final = 128
 
