@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
@@ -194,7 +195,7 @@ class StoreBatch:
             pass
 
 
-class StoreCore:
+class StoreCore(ABC):
     """A profile store (:class:`busenergy.records.ProfileStore` and more) on some SQL driver.
 
     Open one with :func:`busenergy.store.open_store`; the subclasses say how the SQL runs.
@@ -224,83 +225,106 @@ class StoreCore:
         """What an error message says of a driver exception."""
         return exc
 
+    @abstractmethod
     def _dispose(self) -> None:
         """Close every connection."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _open_batch(self, every_s: float) -> tuple[Any, StoreBatch]:
         """A connection of its own and a batch holding a transaction on it."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _close_batch(self, conn: Any) -> None:
         """Give back the connection of :meth:`_open_batch`."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _savepoint(self, conn: Any) -> AbstractContextManager[None]:
         """A savepoint of ``conn``'s transaction: released, or rolled back on an exception."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _transaction(self) -> AbstractContextManager[Any]:
         """A write transaction on a connection: committed, or rolled back on an exception."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _reading(self) -> AbstractContextManager[Any]:
         """A connection in a read transaction, ended when the block ends."""
-        raise NotImplementedError
+        ...
 
     # One statement (or two) each, on the connection they are given.
+    @abstractmethod
     def _newest_profile_row(self, conn: Any, route_id: str, kind: str) -> Any:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _insert_profile(self, conn: Any, values: dict[str, Any]) -> int:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _profile_rows(self, conn: Any, route_id: str | None) -> list[Any]:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _insert_trip_counter(self, conn: Any, values: dict[str, Any]) -> int:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _trip_row(self, conn: Any, vehicle_id: str, start_time: float) -> Any:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _has_trip(self, conn: Any, trip: str) -> bool:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _delete_trip(self, conn: Any, trip: str) -> None:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _insert_trip(self, conn: Any, values: dict[str, Any]) -> None:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _insert_trip_profile(self, conn: Any, values: dict[str, Any]) -> None:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _trip_rows(self, conn: Any, route_id: str | None) -> list[dict[str, Any]]:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _trip_profile_row(self, conn: Any, trip: str) -> Any:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _pending_rows(self, conn: Any, route_id: str) -> list[Any]:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _pending_trips(self, conn: Any, route_id: str) -> list[str]:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _consumed_of(self, conn: Any, route_id: str, trips: list[str]) -> list[tuple[str, Any]]:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _consume(self, conn: Any, route_id: str, trips: list[str]) -> int:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _state_of(self, conn: Any, table: str, value: str) -> Any:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _replace_state(
         self, conn: Any, table: str, value: str, state: str, updated_at: datetime
     ) -> None:
-        raise NotImplementedError
+        ...
 
     # ------------------------------------------------------------------ lifecycle
     @property
