@@ -346,7 +346,6 @@ class Learner:
         try:
             return self.store.pending_trip_profiles(route_id)
         except ProfileError as exc:
-            self.failed_updates += 1
             corrupt = self._corrupt_pending(route_id)
             if corrupt:
                 self.store.consume_trip_profiles(route_id, corrupt)
@@ -356,6 +355,7 @@ class Learner:
                     "profile is updated from its other trips"
                 )
                 return self._pending(route_id)
+            self.failed_updates += 1  # only when the update cannot go on without it
             problem = (
                 f"{exc}; route {route_id}'s profile is not updated from new trips while it "
                 "is pending (delete its row from the store's trip_profiles table)"

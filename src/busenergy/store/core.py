@@ -615,8 +615,7 @@ class StoreCore(ABC):
         The Learner gives a trip seen again (a rerun) this id at its start, so that its
         predictions name the trip the store holds (issue 7).
         """
-        with self._read("look up a trip") as conn:
-            row = self._trip_row(conn, vehicle_id, _float_to_db(start_time))
+        row = self._stored_trip_row(vehicle_id, start_time)
         return None if row is None else str(row.trip)
 
     def stored_trip_estimates(
@@ -628,8 +627,7 @@ class StoreCore(ABC):
         estimates, as the vehicle's recent state (issue 12 point 3), so that a rerun after
         a crash learns what the uninterrupted run learned.
         """
-        with self._read("look up a trip") as conn:
-            row = self._trip_row(conn, vehicle_id, _float_to_db(start_time))
+        row = self._stored_trip_row(vehicle_id, start_time)
         if row is None:
             return None
         try:
@@ -639,6 +637,12 @@ class StoreCore(ABC):
             )
         except codec.BlobError:  # text in the row (a SQLite column takes any type)
             return None  # the rerun's own estimates, as for a trip without a stored row
+
+    def _stored_trip_row(self, vehicle_id: str, start_time: float) -> Any:
+        """The stored trip row (trip, status, flags, mass_kg, aux_gain) of a vehicle's
+        departure, or None."""
+        with self._read("look up a trip") as conn:
+            return self._trip_row(conn, vehicle_id, _float_to_db(start_time))
 
     def list_trips(self, route_id: str | None = None) -> list[TripSummary]:
         """Stored trip summaries, by start time then trip id."""

@@ -297,11 +297,11 @@ def decode_batch(data: bytes, max_bytes: int = MAX_BATCH_BYTES) -> TelemetryBatc
     # the times only grow from t0 (unsigned deltas): the ends are the largest in magnitude.
     # A time the encoder refuses is refused here too, by its test on the float seconds (2**62
     # ms rounds up to a float past the limit): a decoded batch can always be sent on.
-    for end, t in ((0, times[0]), (n - 1, times[-1])) if times else ():
-        if abs(t) * 1000 >= _MAX_TIME_MS:
+    for end in (0, n - 1) if times else ():
+        if abs(times[end]) * 1000 >= _MAX_TIME_MS:
             raise WireError(
-                f"telemetry message of {vehicle_id}: sample {end} has time {t!r} s; times "
-                "must be below 4.6e15 s in magnitude"
+                f"telemetry message of {vehicle_id}: sample {end} has time {times[end]!r} s; "
+                "times must be below 4.6e15 s in magnitude"
             )
     columns = set(TEXT_COLUMNS)
     values: list[Iterable[float]] = []
