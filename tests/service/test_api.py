@@ -283,3 +283,6 @@ def test_a_refusal_reason_quoting_a_long_input_is_cut():
     assert reason.startswith("field holds xxx") and reason.endswith("... (4512 more characters)")
     assert len(reason) == MAX_REASON_CHARS + len("... (4512 more characters)")
     assert BadMessage(400, "short").reason == "short"
+    at_limit = "y" * MAX_REASON_CHARS
+    assert BadMessage(400, at_limit).reason == at_limit
+    assert BadMessage(400, at_limit + "z").reason == at_limit + "... (1 more characters)"
